@@ -7,6 +7,8 @@ takes part in SiLog when ``min_depth < gt < max_depth`` (WorDepth:
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 SILOG_FORMS = ("wordepth", "paper")
@@ -98,3 +100,43 @@ def eps_batch_kl_loss(eps):
     var = jnp.var(flat, axis=0, ddof=1)
     log_var = jnp.log(var + 1e-12)
     return jnp.sum(-0.5 * (1.0 + log_var - mean**2 - var))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LossConfig:
+    """Weights and form of the training objective (defaults: WorDepth / paper §4.2).
+
+    text step:  silog(text-branch depth) + text_kl_weight · KL(mu, log_var)
+    image step: silog(image-branch depth) + eps_kl_weight · KL(batch stats of eps~)
+    """
+
+    silog_form: str = "wordepth"
+    variance_focus: float = 0.85
+    min_depth: float = 0.1
+    max_depth: float = 80.0
+    text_kl_weight: float = 1e-3
+    eps_kl_weight: float = 1e-3
+
+    def __post_init__(self):
+        if self.silog_form not in SILOG_FORMS:
+            raise ValueError(f"silog_form must be one of {SILOG_FORMS}, got {self.silog_form!r}")
+        if not 0.0 <= self.min_depth < self.max_depth:
+            raise ValueError(
+                f"need 0 <= min_depth < max_depth, got {self.min_depth} and {self.max_depth}"
+            )
+        if self.text_kl_weight < 0 or self.eps_kl_weight < 0:
+            raise ValueError(
+                f"KL weights must be >= 0, got text_kl_weight={self.text_kl_weight} "
+                f"eps_kl_weight={self.eps_kl_weight}"
+            )
+
+    def silog(self, pred, gt):
+        """SiLog with this configuration's form and depth range."""
+        return silog_loss(
+            pred,
+            gt,
+            variance_focus=self.variance_focus,
+            min_depth=self.min_depth,
+            max_depth=self.max_depth,
+            form=self.silog_form,
+        )
