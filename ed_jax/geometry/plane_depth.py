@@ -11,8 +11,7 @@ import jax.numpy as jnp
 
 from ed_jax.geometry.ground_plane import validate_plane
 from ed_jax.geometry.intrinsics import invert_intrinsics
-from ed_jax.geometry.rays import pixel_rays
-from ed_jax.geometry.validation import check_positive
+from ed_jax.geometry.validation import check_image_size, check_positive
 
 # Rays this close to parallel with the plane meet it beyond any useful max depth;
 # treating them as invalid avoids dividing by ~0.
@@ -65,14 +64,22 @@ def horizon_row(K, normal, width: int) -> jnp.ndarray:
 
 def _intersect(K, normal, offset, height, width, max_depth):
     check_positive("max_depth", max_depth)
+    check_image_size(height, width)
     normal, offset = validate_plane(normal, offset)
     check_positive("camera height", offset)
-    rays = pixel_rays(K, height, width)  # [H, W, 3], z = 1
-    cosine = jnp.einsum("hwi,i->hw", rays, normal)
+    K_inv = invert_intrinsics(K)
+    u = jnp.arange(width, dtype=K_inv.dtype)[None, :]  # [1, W]
+    v = jnp.arange(height, dtype=K_inv.dtype)[:, None]  # [H, 1]
+    # n·K⁻¹[u, v, 1] is affine in (u, v): evaluating a·u + b·v + c by broadcasting
+    # avoids materialising the [H, W, 3] ray grid (≈ 4× less memory traffic).
+    a, b, c = normal @ K_inv
+    cosine = a * u + b * v + c  # [H, W]
     hits = cosine > _MIN_COSINE
-    safe_cosine = jnp.where(hits, cosine, 1.0)
-    z = offset / safe_cosine
+    z = offset / jnp.where(hits, cosine, 1.0)
     valid = hits & (z <= max_depth)
     depth = jnp.where(valid, z, 0.0)
-    distance = depth * jnp.linalg.norm(rays, axis=-1)
+    # Ray lengths for the range: K⁻¹ is upper triangular, so r = (x(u, v), y(v), 1).
+    ray_x = K_inv[0, 0] * u + K_inv[0, 1] * v + K_inv[0, 2]
+    ray_y = K_inv[1, 1] * v + K_inv[1, 2]
+    distance = depth * jnp.sqrt(ray_x**2 + ray_y**2 + 1.0)
     return depth, distance, valid
