@@ -1,0 +1,141 @@
+"""Objects of a segmented image: instances, or connected components per object class.
+
+Both the scene captioner (where objects are) and the depth descriptions (how far
+they are) start from the same object list, so they always talk about the same
+objects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from ed_jax.text.cityscapes_classes import OBJECT_CLASSES, class_name
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectRegion:
+    """One object in an image.
+
+    Attributes:
+        region_id: its value in the region map returned with it (1, 2, ...).
+        class_id: Cityscapes label id (majority label of its pixels).
+        class_name: Cityscapes class name.
+        pixel_count: number of pixels.
+        centroid: (u, v) mean pixel position, u = column, v = row.
+        bbox: (left, top, width, height) in pixels.
+        instance_id: its value in the instance map, or 0 for a connected component.
+    """
+
+    region_id: int
+    class_id: int
+    class_name: str
+    pixel_count: int
+    centroid: tuple[float, float]
+    bbox: tuple[int, int, int, int]
+    instance_id: int
+
+
+def _check_map(name: str, array, shape=None) -> np.ndarray:
+    array = np.asarray(array)
+    if array.ndim != 2:
+        raise ValueError(
+            f"{name} must be a single [H, W] map (loop over a batch), got shape {array.shape}"
+        )
+    if shape is not None and array.shape != shape:
+        raise ValueError(f"{name} must have the labels' shape {shape}, got {array.shape}")
+    if not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"{name} must hold integer ids, got dtype {array.dtype}")
+    return array
+
+
+def _region(region_id, class_id, mask, instance_id) -> ObjectRegion:
+    rows, cols = np.nonzero(mask)
+    top, left = int(rows.min()), int(cols.min())
+    bbox = (left, top, int(cols.max()) - left + 1, int(rows.max()) - top + 1)
+    return ObjectRegion(
+        region_id=region_id,
+        class_id=int(class_id),
+        class_name=class_name(class_id),
+        pixel_count=int(rows.size),
+        centroid=(float(cols.mean()), float(rows.mean())),
+        bbox=bbox,
+        instance_id=int(instance_id),
+    )
+
+
+def segment_objects(
+    labels,
+    instances=None,
+    *,
+    object_classes: Sequence[int] = OBJECT_CLASSES,
+    min_pixels: int = 50,
+    connectivity: int = 8,
+) -> tuple[np.ndarray, list[ObjectRegion]]:
+    """Splits a segmentation into objects.
+
+    With an instance map, every non-zero instance id whose majority label is an
+    object class is one object. Object-class pixels without an instance id (0),
+    and all of them when `instances` is None, are split into connected components
+    per class (`cv2.connectedComponentsWithStats`). Objects smaller than
+    `min_pixels` are dropped (segmentation speckle says nothing reliable).
+
+    Args:
+        labels: [H, W] Cityscapes label ids.
+        instances: optional [H, W] integer instance ids, 0 = no instance.
+        object_classes: label ids that count as objects.
+        min_pixels: minimum object size in pixels (>= 1).
+        connectivity: 4 or 8, for connected components.
+
+    Returns:
+        region_map: [H, W] int32, 0 = no object, k = `regions[k - 1]`.
+        regions: the objects, instances first (by id) then components (by class, then
+            cv2's raster order).
+    """
+    labels = _check_map("labels", labels)
+    if instances is not None:
+        instances = _check_map("instances", instances, labels.shape)
+    if int(min_pixels) < 1:
+        raise ValueError(f"min_pixels must be >= 1, got {min_pixels!r}")
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    object_classes = tuple(int(c) for c in object_classes)
+    for c in object_classes:
+        class_name(c)  # validates the id
+
+    region_map = np.zeros(labels.shape, np.int32)
+    regions: list[ObjectRegion] = []
+    is_object_class = np.isin(labels, object_classes)
+    unassigned = is_object_class.copy()
+
+    if instances is not None:
+        for instance_id in np.unique(instances[instances != 0]):
+            mask = instances == instance_id
+            counts = np.bincount(labels[mask].astype(np.int64).ravel())
+            majority = int(np.argmax(counts))
+            if majority not in object_classes:
+                continue
+            unassigned &= ~mask
+            mask &= labels == majority
+            if mask.sum() < min_pixels:
+                continue
+            regions.append(_region(len(regions) + 1, majority, mask, instance_id))
+            region_map[mask] = len(regions)
+
+    for class_id in object_classes:
+        mask = unassigned & (labels == class_id)
+        if mask.sum() < min_pixels:
+            continue
+        count, components, stats, _ = cv2.connectedComponentsWithStats(
+            mask.astype(np.uint8), connectivity=connectivity
+        )
+        for component in range(1, count):  # 0 is the background
+            if stats[component, cv2.CC_STAT_AREA] < min_pixels:
+                continue
+            component_mask = components == component
+            regions.append(_region(len(regions) + 1, class_id, component_mask, 0))
+            region_map[component_mask] = len(regions)
+    return region_map, regions

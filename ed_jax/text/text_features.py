@@ -1,0 +1,242 @@
+"""Text features for training: encoder settings, batched encoding, per-example cache.
+
+With a frozen encoder (the paper's setting: a pre-trained CLIP text encoder
+feeds the text VAE) the feature of an example never changes, so it is computed
+once per example and cached in an `.npz` keyed by example id; training then
+reads [B, 1024] features instead of running a 12-layer transformer each step.
+A fine-tuned encoder (`frozen=False`) must run inside the train step instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import pathlib
+from collections.abc import Callable, Sequence
+
+import jax
+import numpy as np
+from flax import nnx
+
+from ed_jax.text.clip_weights import load_text_encoder
+from ed_jax.text.text_encoder import TEXT_ENCODER_PRESETS, TextEncoder
+from ed_jax.text.tokenizer import ClipTokenizer, load_tokenizer
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TextEncoderSettings:
+    """How the text branch gets its features (read by the training code).
+
+    Attributes:
+        preset: encoder preset ("rn50" for the paper, "vit_b32", "tiny").
+        weights: CLIP checkpoint path (see `load_text_encoder`); None = random
+            initialisation (only meaningful for tests or fine-tuning from scratch).
+        tokenizer: vocabulary path (see `load_tokenizer`); None = the bundled one.
+            Real CLIP weights need CLIP's vocabulary (`bpe_simple_vocab_16e6.txt.gz`).
+        frozen: True = the encoder is not trained and features may be cached;
+            False = fine-tuned with the text step.
+        batch_size: texts per batch when precomputing features.
+    """
+
+    preset: str = "rn50"
+    weights: str | None = None
+    tokenizer: str | None = None
+    frozen: bool = True
+    batch_size: int = 64
+
+    def __post_init__(self):
+        if self.preset not in TEXT_ENCODER_PRESETS:
+            raise ValueError(
+                f"preset must be one of {sorted(TEXT_ENCODER_PRESETS)}, got {self.preset!r}"
+            )
+        if not isinstance(self.frozen, bool):
+            raise ValueError(f"frozen must be a bool, got {self.frozen!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size!r}")
+
+    @property
+    def cache_features(self) -> bool:
+        """Whether features can be precomputed once (only for a frozen encoder)."""
+        return self.frozen
+
+
+def build_text_encoder(
+    settings: TextEncoderSettings, *, rngs: nnx.Rngs
+) -> tuple[TextEncoder, ClipTokenizer]:
+    """The encoder and tokenizer the settings describe.
+
+    Raises:
+        ValueError: the tokenizer has more token ids than the encoder's embedding.
+    """
+    tokenizer = load_tokenizer(settings.tokenizer)
+    if settings.weights is not None:
+        encoder = load_text_encoder(settings.weights, preset=settings.preset)
+    else:
+        encoder = TextEncoder(settings.preset, rngs=rngs)
+    if tokenizer.vocab_size > encoder.config.vocab_size:
+        raise ValueError(
+            f"tokenizer {settings.tokenizer!r} has {tokenizer.vocab_size} tokens, more than "
+            f"the encoder's vocab_size {encoder.config.vocab_size}"
+        )
+    if tokenizer.context_length != encoder.config.context_length:
+        raise ValueError(
+            f"tokenizer context {tokenizer.context_length} != encoder context "
+            f"{encoder.config.context_length}"
+        )
+    return encoder, tokenizer
+
+
+def make_encode_fn(encoder: TextEncoder) -> Callable[[np.ndarray], jax.Array]:
+    """A jitted `tokens [B, T] -> features [B, output_dim]` with the encoder's current weights."""
+    graphdef, state = nnx.split(encoder)
+
+    @jax.jit
+    def encode(state, tokens):
+        return nnx.merge(graphdef, state)(tokens)
+
+    return lambda tokens: encode(state, tokens)
+
+
+def encode_texts(
+    encoder: TextEncoder,
+    tokenizer: ClipTokenizer,
+    texts: Sequence[str],
+    *,
+    batch_size: int = 64,
+) -> np.ndarray:
+    """Encodes texts with a frozen encoder, in fixed-size batches (one compilation).
+
+    Args:
+        encoder: the text encoder (not modified).
+        tokenizer: its tokenizer.
+        texts: N texts.
+        batch_size: texts per batch; the last batch is padded and the padding dropped.
+
+    Returns:
+        float32 [N, output_dim] L2-normalised features.
+    """
+    if isinstance(texts, str):
+        raise ValueError(f"texts must be a sequence of strings, got the string {texts!r}")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size!r}")
+    encode = make_encode_fn(encoder)
+    out = np.zeros((len(texts), encoder.config.output_dim), np.float32)
+    for start in range(0, len(texts), batch_size):
+        chunk = list(texts[start : start + batch_size])
+        tokens = tokenizer.encode_batch(chunk + [""] * (batch_size - len(chunk)))
+        out[start : start + len(chunk)] = np.asarray(encode(tokens))[: len(chunk)]
+    return out
+
+
+def encoder_fingerprint(encoder: TextEncoder, tokenizer: ClipTokenizer) -> str:
+    """SHA-256 of the encoder config, its weights and the tokenizer's vocabulary."""
+    digest = hashlib.sha256(repr(encoder.config).encode())
+    for path, variable in nnx.to_flat_state(nnx.state(encoder, nnx.Param)):
+        digest.update(str(path).encode())
+        digest.update(np.ascontiguousarray(np.asarray(variable[...])).tobytes())
+    digest.update(tokenizer.backend.to_str().encode())
+    return digest.hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class TextFeatureCache:
+    """Cached text features, one row per example.
+
+    Attributes:
+        keys: example ids (e.g. image paths), [N] str.
+        texts: the encoded texts, [N] str.
+        features: float32 [N, output_dim].
+        fingerprint: `encoder_fingerprint` of the encoder that produced them.
+    """
+
+    keys: np.ndarray
+    texts: np.ndarray
+    features: np.ndarray
+    fingerprint: str
+
+    def __post_init__(self):
+        index = {str(key): row for row, key in enumerate(self.keys)}
+        if len(index) != len(self.keys):
+            raise ValueError("keys must be unique example ids")
+        object.__setattr__(self, "_index", index)
+
+    def lookup(self, keys: Sequence[str]) -> np.ndarray:
+        """Features [len(keys), output_dim] of examples; `KeyError` naming an unknown key."""
+        rows = []
+        for key in keys:
+            if key not in self._index:
+                raise KeyError(f"no cached text feature for example {key!r}")
+            rows.append(self._index[key])
+        return self.features[rows]
+
+    def save(self, path: str | pathlib.Path) -> None:
+        """Writes an `.npz` (strings stored as Unicode arrays: readable without pickle)."""
+        np.savez(
+            path,
+            keys=np.asarray(self.keys, dtype=str),
+            texts=np.asarray(self.texts, dtype=str),
+            features=self.features.astype(np.float32),
+            fingerprint=np.asarray(self.fingerprint),
+        )
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path, *, fingerprint: str | None = None) -> TextFeatureCache:
+        """Reads a cache; with `fingerprint`, a cache from another encoder raises `ValueError`."""
+        with np.load(path, allow_pickle=False) as archive:
+            cache = cls(
+                keys=archive["keys"],
+                texts=archive["texts"],
+                features=archive["features"],
+                fingerprint=str(archive["fingerprint"]),
+            )
+        if fingerprint is not None and cache.fingerprint != fingerprint:
+            raise ValueError(
+                f"text feature cache {str(path)!r} was made by another encoder or tokenizer "
+                f"(fingerprint {cache.fingerprint[:12]}..., expected {fingerprint[:12]}...)"
+            )
+        return cache
+
+
+def cache_text_features(
+    path: str | pathlib.Path,
+    keys: Sequence[str],
+    texts: Sequence[str],
+    encoder: TextEncoder,
+    tokenizer: ClipTokenizer,
+    *,
+    batch_size: int = 64,
+) -> TextFeatureCache:
+    """Loads the cache at `path` when it matches (same encoder, keys and texts), else builds it.
+
+    Args:
+        path: `.npz` file.
+        keys: unique example ids.
+        texts: the example texts (T_combined), aligned with `keys`.
+        encoder, tokenizer: the frozen encoder and its tokenizer.
+        batch_size: encoding batch size.
+
+    Returns:
+        The cache (also written to `path` when rebuilt).
+    """
+    if len(keys) != len(texts):
+        raise ValueError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
+    fingerprint = encoder_fingerprint(encoder, tokenizer)
+    path = pathlib.Path(path)
+    if path.is_file():
+        cache = TextFeatureCache.load(path)
+        if (
+            cache.fingerprint == fingerprint
+            and list(cache.keys) == list(keys)
+            and list(cache.texts) == list(texts)
+        ):
+            return cache
+    features = encode_texts(encoder, tokenizer, texts, batch_size=batch_size)
+    cache = TextFeatureCache(
+        keys=np.asarray(list(keys), dtype=str),
+        texts=np.asarray(list(texts), dtype=str),
+        features=features,
+        fingerprint=fingerprint,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cache.save(path)
+    return cache
