@@ -1,0 +1,223 @@
+"""Synthetic road-scene examples: one by index, or many straight into NumPy arrays.
+
+`generate_example(index, split=..., seed=...)` is a pure function of its arguments: the same
+(seed, split, index, config) always gives identical bytes, whatever order examples are made in.
+`SyntheticSource` wraps it as a random-access source for `make_input_pipeline` (generating on
+the fly), and `generate_arrays` fills stacked arrays without TFDS for fast in-memory training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from data_pipelines.derived_fields import add_derived_fields
+from data_pipelines.synthetic_render import render_scene
+from data_pipelines.synthetic_scene import (
+    SceneConfig,
+    sample_scene,
+    split_config,
+    split_seed,
+)
+
+# Keys whose arrays have the same shape in every example of a config (stackable).
+DENSE_KEYS = (
+    "image",
+    "depth",
+    "sparse_depth",
+    "labels",
+    "instances",
+    "K",
+    "plane_normal",
+    "plane_offset",
+    "camera_height",
+    "camera_pitch",
+    "camera_roll",
+)
+OBJECT_KEYS = ("label", "instance", "shape", "position", "size", "yaw", "pixel_count")
+
+
+def generate_example(
+    index: int,
+    *,
+    split: str = "train",
+    seed: int = 0,
+    config: SceneConfig | None = None,
+    embodied: bool = False,
+    text: bool = False,
+) -> dict[str, Any]:
+    """Renders example `index` of `split`.
+
+    Args:
+      index: >= 0.
+      split: "train", "val", "test" or "test_shifted" (cameras outside the training range).
+      seed: dataset seed; the splits draw independent streams from it.
+      config: scene distribution before the split's overrides (default: SceneConfig()).
+      embodied: also compute `embodied_depth` (needs `ed_jax.embodied`).
+      text: also compute `caption` and `depth_text` (needs `ed_jax.text`).
+
+    Returns:
+      dict with
+        image [H, W, 3] uint8 RGB; depth [H, W] float32 z-depth metres (0 = sky);
+        sparse_depth [H, W] float32 (LiDAR-like scan lines, 0 = none); labels [H, W] uint8
+        Cityscapes ids; instances [H, W] int32 (label*1000+k on things, else 0);
+        K [3, 3] float32; plane_normal [3] float32 (camera frame, towards the ground);
+        plane_offset [] float32 (camera height, metres); camera_height, camera_pitch,
+        camera_roll [] float32 (metres, radians; pitch > 0 looks down);
+        objects: dict of [N] / [N, 3] arrays, one row per visible primitive: label, instance,
+        shape (0 box, 1 vertical cylinder), position (camera-frame centre, metres), size
+        (width, height, length, metres), yaw (radians about the road vertical), pixel_count;
+        and, when asked for, embodied_depth [H, W] float32, caption str, depth_text str.
+    """
+    scene_config = split_config(split, config)
+    rng = np.random.default_rng(split_seed(split, seed, index))
+    scene = sample_scene(rng, scene_config)
+    rendered = render_scene(
+        scene,
+        rng,
+        lidar_beams=scene_config.lidar_beams,
+        lidar_dropout=scene_config.lidar_dropout,
+        lidar_max_range=scene_config.lidar_max_range,
+    )
+    example = {
+        "image": rendered.image,
+        "depth": rendered.depth,
+        "sparse_depth": rendered.sparse_depth,
+        "labels": rendered.labels,
+        "instances": rendered.instances,
+        "K": scene.K.astype(np.float32),
+        "plane_normal": scene.plane_normal.astype(np.float32),
+        "plane_offset": np.float32(scene.plane_offset),
+        "camera_height": np.float32(scene.camera_height),
+        "camera_pitch": np.float32(scene.camera_pitch),
+        "camera_roll": np.float32(scene.camera_roll),
+        "objects": object_table(scene, rendered.owner),
+    }
+    return add_derived_fields(example, embodied=embodied, text=text)
+
+
+def object_table(scene, owner: np.ndarray) -> dict[str, np.ndarray]:
+    """The visible primitives of `scene` as arrays (see `generate_example`)."""
+    counts = np.bincount(owner[owner >= 0].ravel(), minlength=len(scene.primitives))
+    visible = [i for i in range(len(scene.primitives)) if counts[i] > 0]
+    rows = [scene.primitives[i] for i in visible]
+    centres = np.array([p.centre for p in rows]).reshape(-1, 3)
+    camera_centres = (centres - scene.camera_position) @ scene.rotation.T
+    return {
+        "label": np.array([p.label for p in rows], np.int32),
+        "instance": np.array([p.instance for p in rows], np.int32),
+        "shape": np.array([0 if p.shape == "box" else 1 for p in rows], np.int32),
+        "position": camera_centres.astype(np.float32).reshape(-1, 3),
+        "size": (np.array([p.half_size for p in rows]).reshape(-1, 3) * 2).astype(np.float32),
+        "yaw": np.array([p.yaw for p in rows], np.float32),
+        "pixel_count": counts[visible].astype(np.int32),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticSource:
+    """Random-access source of synthetic examples, rendered when indexed (grain-compatible).
+
+    Attributes:
+      num_examples: length of the source.
+      split, seed, config, embodied, text: as in `generate_example`.
+    """
+
+    num_examples: int
+    split: str = "train"
+    seed: int = 0
+    config: SceneConfig | None = None
+    embodied: bool = False
+    text: bool = False
+
+    def __post_init__(self):
+        if self.num_examples < 1:
+            raise ValueError(f"num_examples must be >= 1, got {self.num_examples}")
+        split_config(self.split, self.config)  # validates the split name
+
+    def __len__(self) -> int:
+        return self.num_examples
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        index = int(index)
+        if not 0 <= index < self.num_examples:
+            raise IndexError(f"index {index} out of range for {self.num_examples} examples")
+        return generate_example(
+            index,
+            split=self.split,
+            seed=self.seed,
+            config=self.config,
+            embodied=self.embodied,
+            text=self.text,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class ArraySource:
+    """Random-access source over stacked arrays (from `generate_arrays`), grain-compatible.
+
+    Attributes:
+      arrays: key -> [N, ...] array (string fields as [N] str arrays).
+    """
+
+    arrays: dict[str, np.ndarray]
+
+    def __post_init__(self):
+        lengths = {key: len(value) for key, value in self.arrays.items()}
+        if not lengths or len(set(lengths.values())) != 1:
+            raise ValueError(f"arrays must be non-empty and of one length, got {lengths}")
+
+    def __len__(self) -> int:
+        return len(next(iter(self.arrays.values())))
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        index = int(index)
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} examples")
+        return {key: value[index] for key, value in self.arrays.items()}
+
+
+def generate_arrays(
+    num_examples: int,
+    *,
+    split: str = "train",
+    seed: int = 0,
+    config: SceneConfig | None = None,
+    start: int = 0,
+    embodied: bool = False,
+    text: bool = False,
+) -> dict[str, np.ndarray]:
+    """Examples start .. start + num_examples − 1 stacked into arrays (no TFDS, no files).
+
+    Args:
+      num_examples: >= 1.
+      split, seed, config, embodied, text: as in `generate_example`.
+      start: index of the first example.
+
+    Returns:
+      key -> [N, ...] array for the dense keys (and embodied_depth, caption, depth_text when
+      asked for; captions as a [N] str array). The variable-length object lists are left out.
+    """
+    if num_examples < 1:
+        raise ValueError(f"num_examples must be >= 1, got {num_examples}")
+    arrays: dict[str, np.ndarray] = {}
+    for offset in range(num_examples):
+        example = generate_example(
+            start + offset, split=split, seed=seed, config=config, embodied=embodied, text=text
+        )
+        keys = [k for k in (*DENSE_KEYS, "embodied_depth") if k in example]
+        if not arrays:
+            for key in keys:
+                value = np.asarray(example[key])
+                arrays[key] = np.empty((num_examples, *value.shape), value.dtype)
+        for key in keys:
+            arrays[key][offset] = example[key]
+        for key in ("caption", "depth_text"):
+            if key in example:
+                arrays.setdefault(key, np.empty(num_examples, object))[offset] = example[key]
+    for key in ("caption", "depth_text"):
+        if key in arrays:
+            arrays[key] = arrays[key].astype(str)
+    return arrays
