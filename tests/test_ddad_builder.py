@@ -66,21 +66,20 @@ def test_builder_reads_sample_scenes(manual_dir, ddad_samples, tmp_path):
     np.testing.assert_allclose(example["K_full"], frame.K, rtol=1e-6)
     assert example["plane_offset"] == pytest.approx(1.5617, abs=1e-4)
 
-    # Ground truth at both resolutions, to the 1/256 m of the PNG encoding.
-    full = ddad_builder.decode_depth(example["depth_full"])
-    np.testing.assert_allclose(full, frame.ground_truth(), atol=0.5 / 256)
-    small = ddad_builder.decode_depth(example["depth"])
-    np.testing.assert_allclose(small, frame.ground_truth((384, 640)), atol=0.5 / 256)
+    # Ground truth at both resolutions, stored exactly.
+    assert example["depth_full"].dtype == np.float32
+    np.testing.assert_array_equal(example["depth_full"], frame.ground_truth())
+    np.testing.assert_array_equal(example["depth"], frame.ground_truth((384, 640)))
 
     # Embodied depth on the stand-in's road equals the plane depth of the stored camera.
-    labels = example["labels"][..., 0]
-    embodied = ddad_builder.decode_depth(example["embodied_depth"])
+    labels, embodied = example["labels"], example["embodied_depth"]
+    assert labels.shape == embodied.shape == (384, 640)
     plane, valid = plane_depth(
         example["K"], example["plane_normal"], example["plane_offset"], 384, 640, max_depth=200.0
     )
     road = (labels == ROAD) & np.asarray(valid)
     assert road.mean() > 0.3
-    np.testing.assert_allclose(embodied[road], np.asarray(plane)[road], atol=0.5 / 256)
+    np.testing.assert_allclose(embodied[road], np.asarray(plane)[road], rtol=1e-5)
     assert np.all(embodied > 0)  # the scene stage is dense
     assert b"road" in example["caption"].lower() and b"car" in example["caption"].lower()
     assert example["depth_text"].startswith(b"This object seems to be")
@@ -98,7 +97,7 @@ def test_no_embodied_config_and_instructions(manual_dir, tmp_path):
     assert len(source) == 3  # only scene_02 has CAMERA_09
     example = source[0]
     assert example["caption"] == b"" and not example["embodied_depth"].any()
-    depth = ddad_builder.decode_depth(example["depth"])
+    depth = example["depth"]
     # The self-occlusion mask (18 % of CAMERA_09 is the car) is applied.
     mask = cv2.imread(str(manual_dir / "masks/09.png"), cv2.IMREAD_GRAYSCALE)
     mask = cv2.resize(mask, (640, 384), interpolation=cv2.INTER_NEAREST)
@@ -111,10 +110,3 @@ def test_no_embodied_config_and_instructions(manual_dir, tmp_path):
         _prepare(manual_dir, tmp_path / "data3", config="default")
     with pytest.raises(ValueError, match="captions"):
         ddad_builder.DdadConfig(name="bad", embodied=False, captions=True)
-
-
-def test_depth_png_round_trip():
-    depth = np.array([[0.0, 5.25, 199.9, 300.0]], np.float32)
-    encoded = cv2.imdecode(np.frombuffer(ddad_builder.encode_depth_png(depth), np.uint8), -1)
-    assert encoded.dtype == np.uint16
-    np.testing.assert_allclose(ddad_builder.decode_depth(encoded), [[0.0, 5.25, 199.8984375, 0.0]])

@@ -6,13 +6,12 @@ Each example is one camera image of one DDAD sample:
 feature                   meaning
 ========================  =====================================================================
 image                     RGB uint8 [h, w, 3] resized to ``config.image_size`` (384×640), PNG
-depth                     LiDAR z-depth [h, w, 1] uint16 PNG, metres × 256 (0 = none), rendered
-                          at the input size with the resized K, self-occlusion masked
-depth_full                the benchmark ground truth at full resolution [1216, 1936, 1] (same
-                          encoding): the evaluation resizes predictions to it
-labels                    Cityscapes label ids [h, w, 1] uint8 PNG (empty without embodied)
-embodied_depth            embodied scene depth [h, w, 1] uint16 PNG (metres × 256; zeros
-                          without embodied)
+depth                     LiDAR z-depth float32 [h, w] metres (0 = none), rendered at the input
+                          size with the resized K, self-occlusion masked
+depth_full                the benchmark ground truth float32 [1216, 1936] at full resolution:
+                          the evaluation resizes predictions to it
+labels                    Cityscapes label ids uint8 [h, w] (zeros without embodied)
+embodied_depth            embodied scene depth float32 [h, w] metres (zeros without embodied)
 K, K_full                 [3, 3] float32 intrinsics at the input and the full size
 plane_normal              [3] float32, road normal in the camera frame (towards the road)
 plane_offset              float32, camera height above the road (m), from the extrinsics
@@ -21,9 +20,10 @@ caption, depth_text       scene caption and per-object depth sentences ("" when 
 camera, scene, timestamp  strings; sample_index int32
 ========================  =====================================================================
 
-Depth maps use KITTI's uint16 / 256 encoding (3.9 mm steps; values ≥ 256 m, beyond
-DDAD's 200 m range, are stored as 0). Read with ``builder.as_data_source(split)``; no
-TensorFlow is needed.
+Depth maps and labels are stored exactly, as zlib-compressed tensors (the sparse LiDAR maps
+shrink to ~30–40 kB, as small as 16-bit PNGs; the dense embodied map is ~400 kB), so decoded
+examples have the dtypes and shapes of the synthetic data set's. Read with
+``builder.as_data_source(split)``; no TensorFlow is needed.
 """
 
 from __future__ import annotations
@@ -44,8 +44,6 @@ from data_pipelines.ddad.embodied import (
 from data_pipelines.ddad.frames import DdadFrame, find_scene_dataset, iter_ddad_frames
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
 
-#: Depth PNG scale (KITTI's): stored uint16 = round(metres × 256).
-DEPTH_SCALE = 256.0
 #: The training input size of the DDAD benchmark (height, width).
 DDAD_INPUT_SIZE = (384, 640)
 #: DDAD's full camera resolution (height, width).
@@ -108,22 +106,6 @@ class DdadConfig(tfds.core.BuilderConfig):
             raise ValueError("captions need embodied=True (they describe the embodied depth)")
 
 
-def encode_depth_png(depth) -> bytes:
-    """[H, W] metres → uint16 PNG bytes (metres × 256; 0 and values ≥ 256 m stored as 0)."""
-    depth = np.asarray(depth, np.float64)
-    scaled = np.round(depth * DEPTH_SCALE)
-    scaled = np.where((scaled > 0) & (scaled <= np.iinfo(np.uint16).max), scaled, 0)
-    return _png(scaled.astype(np.uint16))
-
-
-def decode_depth(stored) -> np.ndarray:
-    """Decoded uint16 depth feature [H, W(, 1)] → float32 metres [H, W] (0 = none)."""
-    stored = np.asarray(stored)
-    if stored.ndim == 3:
-        stored = stored[..., 0]
-    return (stored.astype(np.float32) / DEPTH_SCALE).astype(np.float32)
-
-
 def _png(array: np.ndarray) -> bytes:
     ok, encoded = cv2.imencode(".png", array)
     if not ok:
@@ -174,14 +156,20 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
 
     def _info(self) -> tfds.core.DatasetInfo:
         height, width = self.builder_config.image_size
-        depth_image = dict(dtype=np.uint16, encoding_format="png")
+        zlib = tfds.features.Encoding.ZLIB
+
+        def depth_map(shape):
+            return tfds.features.Tensor(shape=shape, dtype=np.float32, encoding=zlib)
+
         features = tfds.features.FeaturesDict(
             {
                 "image": tfds.features.Image(shape=(height, width, 3), encoding_format="png"),
-                "depth": tfds.features.Image(shape=(height, width, 1), **depth_image),
-                "depth_full": tfds.features.Image(shape=(None, None, 1), **depth_image),
-                "labels": tfds.features.Image(shape=(height, width, 1), encoding_format="png"),
-                "embodied_depth": tfds.features.Image(shape=(height, width, 1), **depth_image),
+                "depth": depth_map((height, width)),
+                "depth_full": depth_map(DDAD_FULL_SIZE),
+                "labels": tfds.features.Tensor(
+                    shape=(height, width), dtype=np.uint8, encoding=zlib
+                ),
+                "embodied_depth": depth_map((height, width)),
                 "K": tfds.features.Tensor(shape=(3, 3), dtype=np.float32),
                 "K_full": tfds.features.Tensor(shape=(3, 3), dtype=np.float32),
                 "plane_normal": tfds.features.Tensor(shape=(3,), dtype=np.float32),
@@ -239,6 +227,10 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
     def _example(self, frame: DdadFrame, segmenter) -> dict:
         config = self.builder_config
         height, width = config.image_size
+        if tuple(frame.image_size) != DDAD_FULL_SIZE:
+            raise ValueError(
+                f"image size of {frame.key} must be {DDAD_FULL_SIZE} (DDAD), got {frame.image_size}"
+            )
         full = frame.load_image()
         # INTER_AREA averages the ~3×3 source pixels of each target pixel (no aliasing).
         image = cv2.resize(full, (width, height), interpolation=cv2.INTER_AREA)
@@ -260,10 +252,10 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
                 depth_text = " ".join(depth_sentences(describe_objects(embodied, labels)))
         return {
             "image": _png(cv2.cvtColor(image, cv2.COLOR_RGB2BGR)),
-            "depth": encode_depth_png(frame.ground_truth((height, width))),
-            "depth_full": encode_depth_png(frame.ground_truth()),
-            "labels": _png(labels),
-            "embodied_depth": encode_depth_png(embodied),
+            "depth": frame.ground_truth((height, width)),
+            "depth_full": frame.ground_truth(),
+            "labels": labels,
+            "embodied_depth": embodied,
             "K": frame.intrinsics((height, width)).astype(np.float32),
             "K_full": frame.K.astype(np.float32),
             "plane_normal": np.asarray(frame.plane_normal, np.float32),
