@@ -1,0 +1,151 @@
+"""Extended ground: upright objects take the depth of the ground they stand on (paper §3.2).
+
+An upright object (a car, a pole, a wall) touches the road at its lowest pixels; under the
+planar-ground assumption its visible surface is, column by column, about as far as that
+contact point. So the contact depth is propagated upward along each column through the
+object. One bottom-up sweep over the rows applies, to each row, in this order:
+
+1. **Contact / same object below**: an upright pixel directly above a ground pixel with
+   valid depth takes that depth (its contact point); one directly above a pixel of its own
+   segment takes that pixel's depth (the contact propagates up the column).
+2. **Along the object**: upright pixels still without depth (e.g. a wall above a parked car,
+   whose own contact is hidden in that column) take the linear interpolation of the nearest
+   pixels of the same segment to the left and right in the row that have depth (the nearer
+   one only at the ends of the run).
+3. **Through the supporting object**: a run that got nothing from 1-2 (a traffic sign on a
+   pole, a tree crown over a wall: objects that touch no ground) takes the depth of the
+   upright pixel directly below it, whatever its segment (paper: "for objects not in contact
+   with the ground, we extend the depth from intermediary objects to the ground"); then
+   rule 2 spreads it along the run.
+
+Segments are instance ids where an instance map is given, else the semantic class: a
+run of one class counts as one object.
+
+The sweep is compiled with numba: each row is finished before the row above reads it, which
+is inherently sequential in the row direction; vectorised NumPy needs a dozen whole-image
+cumulative scans for the same rules (~10x slower).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _interpolate_runs(r, vertical, segment, out):
+    """Rule 2 on row ``r``: interpolation inside each same-segment run of upright pixels."""
+    cols = out.shape[1]
+    c = 0
+    while c < cols:
+        if not vertical[r, c]:
+            c += 1
+            continue
+        start = c
+        seg = segment[r, c]
+        while c < cols and vertical[r, c] and segment[r, c] == seg:
+            c += 1
+        stop = c  # the run is [start, stop)
+        left = -1
+        for k in range(start, stop):
+            if out[r, k] > 0:
+                if left < 0:
+                    for j in range(start, k):
+                        out[r, j] = out[r, k]
+                elif k - left > 1:
+                    a = out[r, left]
+                    step = (out[r, k] - a) / (k - left)
+                    for j in range(left + 1, k):
+                        out[r, j] = a + step * (j - left)
+                left = k
+        if left >= 0:
+            for j in range(left + 1, stop):
+                out[r, j] = out[r, left]
+
+
+@numba.njit(cache=True, nogil=True)
+def extend_ground_kernel(vertical, segment, out):
+    """Applies rules 1-3 in place.
+
+    Args:
+        vertical: bool [H, W] upright-object pixels.
+        segment: integer [H, W] object ids.
+        out: float32 [H, W]: on entry the ground depth (0 off the ground and on every upright
+            pixel), on exit also the depth of every upright pixel that inherits one.
+    """
+    rows, cols = out.shape
+    for r in range(rows - 2, -1, -1):
+        missing = False
+        for c in range(cols):
+            if vertical[r, c]:
+                below = out[r + 1, c]
+                if vertical[r + 1, c] and segment[r + 1, c] != segment[r, c]:
+                    below = 0.0  # another object: only rule 3 may use it
+                out[r, c] = below
+                if below == 0:
+                    missing = True
+        if not missing:
+            continue
+        _interpolate_runs(r, vertical, segment, out)
+        supported = False
+        for c in range(cols):
+            if vertical[r, c] and out[r, c] == 0 and vertical[r + 1, c] and out[r + 1, c] > 0:
+                out[r, c] = out[r + 1, c]
+                supported = True
+        if supported:
+            _interpolate_runs(r, vertical, segment, out)
+
+
+def segments_from(labels: np.ndarray, instances: np.ndarray | None) -> np.ndarray:
+    """Segment ids: the labels themselves, or instance ids (offset past 255) where > 0."""
+    labels = np.asarray(labels)
+    if instances is None:
+        return labels
+    instances = np.asarray(instances)
+    if instances.shape != labels.shape:
+        raise ValueError(
+            f"instances must have the shape of labels {labels.shape}, got {instances.shape}"
+        )
+    # Instance ids live above 255 so that they never collide with a bare label id.
+    return np.where(instances > 0, instances.astype(np.int64) + 256, labels).astype(np.int64)
+
+
+def extend_ground(
+    ground_depth: np.ndarray, vertical: np.ndarray, segments: np.ndarray
+) -> np.ndarray:
+    """Ground depth extended to upright objects.
+
+    Args:
+        ground_depth: [H, W] or [B, H, W] float metres, > 0 on flat ground with plane depth,
+            0 elsewhere.
+        vertical: bool, shape of ``ground_depth``: upright-object pixels.
+        segments: integers, shape of ``ground_depth``: object id per pixel (see
+            :func:`segments_from`).
+
+    Returns:
+        float32, shape of ``ground_depth``: the ground depth plus the depth each upright pixel
+        inherits (0 where it inherits nothing).
+    """
+    ground_depth = np.asarray(ground_depth, dtype=np.float32)
+    vertical = np.asarray(vertical, dtype=bool)
+    segments = np.asarray(segments)
+    if ground_depth.ndim not in (2, 3):
+        raise ValueError(f"ground_depth must be [H, W] or [B, H, W], got {ground_depth.shape}")
+    for name, array in (("vertical", vertical), ("segments", segments)):
+        if array.shape != ground_depth.shape:
+            raise ValueError(
+                f"{name} must have the shape of ground_depth {ground_depth.shape}, "
+                f"got {array.shape}"
+            )
+    if not np.issubdtype(segments.dtype, np.integer):
+        raise ValueError(f"segments must be integers, got dtype {segments.dtype}")
+    if ground_depth.ndim == 3:
+        return np.stack(
+            [
+                extend_ground(g, v, s)
+                for g, v, s in zip(ground_depth, vertical, segments, strict=True)
+            ]
+        )
+    extended = np.where(vertical, np.float32(0), ground_depth)
+    extend_ground_kernel(np.ascontiguousarray(vertical), np.ascontiguousarray(segments), extended)
+    return extended

@@ -1,0 +1,301 @@
+"""The paper's five embodied depth stages (§3, Fig. 2 c-i) in one call.
+
+surface         plane depth wherever the pixel ray meets the ground plane;
+road            surface on road pixels;
+ground          surface on flat-ground pixels (road, sidewalk, parking, terrain ...);
+extended_ground ground plus upright objects at the depth of their ground contact;
+scene           every remaining hole filled, sky set to a far value: dense, finite.
+
+Arrays are NumPy float32 metres with 0 = invalid (except ``scene``, which has no invalid
+pixel). Everything is batched: labels [H, W] or [B, H, W].
+"""
+
+from __future__ import annotations
+
+import collections
+import collections.abc
+import dataclasses
+import functools
+
+import jax
+import numba
+import numpy as np
+
+from ed_jax.embodied.fill import FILL_METHODS, fill_holes
+from ed_jax.embodied.ground_extension import extend_ground_kernel, segments_from
+from ed_jax.embodied.label_sets import LabelGroups
+from ed_jax.geometry import plane_depth, validate_plane
+from ed_jax.geometry.validation import check_intrinsics
+
+STAGES = ("surface", "road", "ground", "extended_ground", "scene")
+DEFAULT_GROUPS = LabelGroups()
+
+
+@dataclasses.dataclass(frozen=True)
+class EmbodiedStages:
+    """Every stage of the embodied depth of one frame or a batch.
+
+    Attributes:
+        surface, road, ground, extended_ground, scene: float32 [H, W] or [B, H, W] metres,
+            0 = invalid (``scene`` is > 0 everywhere).
+        masks: stage name -> bool array of the pixels where that stage has a value.
+        label_masks: "road", "ground", "sky", "vertical" -> bool masks of the label groups
+            (the paper's Fig. 2 d and f).
+    """
+
+    surface: np.ndarray
+    road: np.ndarray
+    ground: np.ndarray
+    extended_ground: np.ndarray
+    scene: np.ndarray
+    masks: collections.abc.Mapping[str, np.ndarray]
+    label_masks: collections.abc.Mapping[str, np.ndarray]
+
+    def stage(self, name: str) -> np.ndarray:
+        """The depth map of stage ``name`` (one of :data:`STAGES`)."""
+        if name not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}, got {name!r}")
+        return getattr(self, name)
+
+
+@functools.partial(jax.jit, static_argnames=("height", "width", "max_depth"))
+def _batched_plane_depth(K, normal, offset, *, height, width, max_depth):
+    return jax.vmap(lambda k, n, h: plane_depth(k, n, h, height, width, max_depth=max_depth)[0])(
+        K, normal, offset
+    )
+
+
+# A fixed camera sees the same surface depth every frame: keep the last few so a stream of
+# frames pays for the ray-plane intersection once (the paper's real-time setting).
+_SURFACE_CACHE: collections.OrderedDict = collections.OrderedDict()
+_SURFACE_CACHE_SIZE = 8
+
+
+def surface_depth(
+    K, plane_normal, plane_offset, height: int, width: int, *, max_depth: float = 80.0
+) -> np.ndarray:
+    """Plane z-depth [B, H, W] float32 for batched K [B, 3, 3], normal [B, 3], offset [B].
+
+    Results are cached by value of (K, plane, size, max_depth) and returned read-only.
+    """
+    K = np.asarray(K, np.float32)
+    normal = np.asarray(plane_normal, np.float32)
+    offset = np.asarray(plane_offset, np.float32)
+    key = (K.tobytes(), normal.tobytes(), offset.tobytes(), height, width, float(max_depth))
+    cached = _SURFACE_CACHE.get(key)
+    if cached is None:
+        cached = np.asarray(
+            _batched_plane_depth(
+                K, normal, offset, height=height, width=width, max_depth=float(max_depth)
+            )
+        )
+        cached.flags.writeable = False
+        _SURFACE_CACHE[key] = cached
+        while len(_SURFACE_CACHE) > _SURFACE_CACHE_SIZE:
+            _SURFACE_CACHE.popitem(last=False)
+    else:
+        _SURFACE_CACHE.move_to_end(key)
+    return cached
+
+
+ROAD_BIT, GROUND_BIT, SKY_BIT, VERTICAL_BIT = 1, 2, 4, 8
+
+
+def _group_codes(groups: LabelGroups) -> np.ndarray:
+    """uint8 [256] lookup of bit codes per label id (ROAD_BIT | GROUND_BIT | ...)."""
+    table = np.zeros(256, dtype=np.uint8)
+    for bit, ids in (
+        (ROAD_BIT, groups.road),
+        (GROUND_BIT, groups.flat_ground),
+        (SKY_BIT, groups.sky),
+        (VERTICAL_BIT, groups.vertical),
+    ):
+        table[list(ids)] |= bit
+    return table
+
+
+@numba.njit(cache=True, nogil=True)
+def _split_by_labels(labels, table, surface, codes, road, ground, extended):
+    """One pass over a frame: group codes; road and ground stages (0 off their labels);
+    ``extended`` initialised to the ground stage."""
+    rows, cols = labels.shape
+    for r in range(rows):
+        for c in range(cols):
+            code = table[labels[r, c]]
+            codes[r, c] = code
+            depth = surface[r, c]
+            road[r, c] = depth * np.float32(code & ROAD_BIT)
+            on_ground = depth * np.float32((code & GROUND_BIT) >> 1)
+            ground[r, c] = on_ground
+            extended[r, c] = on_ground
+
+
+@numba.njit(cache=True, nogil=True)
+def _compose_scene(filled, codes, max_depth, sky_depth, scene):
+    """Scene stage: sky at ``sky_depth``; filled depths capped at ``max_depth`` (Telea can
+    overshoot a little); a pixel left at 0 (nothing known to fill from, e.g. no ground in
+    view) gets ``sky_depth``, so the scene never has a hole."""
+    rows, cols = filled.shape
+    for r in range(rows):
+        for c in range(cols):
+            depth = min(filled[r, c], max_depth)
+            if codes[r, c] & SKY_BIT or not depth > 0:
+                depth = sky_depth
+            scene[r, c] = depth
+
+
+def _batch_camera(K, plane_normal, plane_offset, batch: int):
+    K = np.asarray(K, np.float64)
+    normal = np.asarray(plane_normal, np.float64)
+    offset = np.asarray(plane_offset, np.float64)
+    if K.shape == (3, 3):
+        K = np.broadcast_to(K, (batch, 3, 3))
+    if normal.shape == (3,):
+        normal = np.broadcast_to(normal, (batch, 3))
+    if offset.ndim == 0:
+        offset = np.broadcast_to(offset, (batch,))
+    if K.shape != (batch, 3, 3):
+        raise ValueError(f"K must have shape [3, 3] or [{batch}, 3, 3], got {K.shape}")
+    if normal.shape != (batch, 3):
+        raise ValueError(f"plane_normal must have shape [3] or [{batch}, 3], got {normal.shape}")
+    if offset.shape != (batch,):
+        raise ValueError(f"plane_offset must be a scalar or [{batch}], got {offset.shape}")
+    for k in K:
+        check_intrinsics(k)
+    for n, h in zip(normal, offset, strict=True):
+        validate_plane(n, h)
+        if not h > 0:
+            raise ValueError(f"plane_offset (camera height) must be > 0, got {h}")
+    return K, normal, offset
+
+
+def embodied_depth_stages(
+    K,
+    plane_normal,
+    plane_offset,
+    labels,
+    *,
+    instances=None,
+    max_depth: float = 80.0,
+    fill: str = "fast",
+    sky_depth: float | None = None,
+    groups: LabelGroups = DEFAULT_GROUPS,
+    fill_radius: float = 5.0,
+) -> EmbodiedStages:
+    """Computes all five embodied depth stages.
+
+    Args:
+        K: [3, 3] or [B, 3, 3] intrinsics of the labelled image, pixels.
+        plane_normal: [3] or [B, 3] unit ground normal in the camera frame (towards the ground).
+        plane_offset: scalar or [B] camera height above the plane, metres (> 0).
+        labels: uint8 [H, W] or [B, H, W] Cityscapes label ids.
+        instances: optional int [H, W] / [B, H, W] instance ids (0 = none), separating objects
+            of one class in the extended-ground stage.
+        max_depth: plane depths beyond this are invalid, metres.
+        fill: "fast" (push-pull pyramid) or "telea" (the paper's cv2 inpainting) for the scene.
+        sky_depth: depth given to sky pixels in the scene stage; None = ``max_depth``.
+        groups: which label ids form road, flat ground, sky and upright objects.
+        fill_radius: Telea neighbourhood radius, pixels.
+
+    Returns:
+        EmbodiedStages with arrays of the shape of ``labels``.
+    """
+    labels = np.asarray(labels)
+    if labels.ndim not in (2, 3):
+        raise ValueError(f"labels must have shape [H, W] or [B, H, W], got {labels.shape}")
+    if labels.dtype != np.uint8:
+        if not np.issubdtype(labels.dtype, np.integer):
+            raise ValueError(f"labels must be integer label ids, got dtype {labels.dtype}")
+        if labels.size and (labels.min() < 0 or labels.max() > 255):
+            raise ValueError(
+                f"labels must be label ids in 0..255, got [{labels.min()}, {labels.max()}]"
+            )
+        labels = labels.astype(np.uint8)
+    if not max_depth > 0:
+        raise ValueError(f"max_depth must be > 0, got {max_depth}")
+    if fill not in FILL_METHODS:
+        raise ValueError(f"fill must be one of {FILL_METHODS}, got {fill!r}")
+    sky_depth = float(max_depth if sky_depth is None else sky_depth)
+    if not (np.isfinite(sky_depth) and sky_depth > 0):
+        raise ValueError(f"sky_depth must be finite and > 0, got {sky_depth}")
+    single = labels.ndim == 2
+    batch_labels = labels[None] if single else labels
+    batch, height, width = batch_labels.shape
+    if instances is not None:
+        instances = np.asarray(instances)
+        if instances.shape != labels.shape:
+            raise ValueError(
+                f"instances must have the shape of labels {labels.shape}, got {instances.shape}"
+            )
+        instances = instances[None] if single else instances
+    K, normal, offset = _batch_camera(K, plane_normal, plane_offset, batch)
+
+    surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
+    table = _group_codes(groups)
+    codes = np.empty(batch_labels.shape, np.uint8)
+    road = np.empty_like(surface)
+    ground = np.empty_like(surface)
+    extended = np.empty_like(surface)
+    scene = np.empty_like(surface)
+    for b in range(batch):
+        _split_by_labels(
+            batch_labels[b], table, surface[b], codes[b], road[b], ground[b], extended[b]
+        )
+        vertical = (codes[b] & VERTICAL_BIT).astype(bool)
+        segments = segments_from(batch_labels[b], None if instances is None else instances[b])
+        extend_ground_kernel(vertical, np.ascontiguousarray(segments), extended[b])
+        filled = fill_holes(extended[b], extended[b] <= 0, method=fill, radius=fill_radius)
+        _compose_scene(filled, codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
+
+    def unbatch(x):
+        return x[0] if single else x
+
+    arrays = {
+        "surface": surface,
+        "road": road,
+        "ground": ground,
+        "extended_ground": extended,
+        "scene": scene,
+    }
+    arrays = {name: unbatch(value) for name, value in arrays.items()}
+    codes = unbatch(codes)
+    label_bits = {"road": ROAD_BIT, "ground": GROUND_BIT, "sky": SKY_BIT, "vertical": VERTICAL_BIT}
+    return EmbodiedStages(
+        **arrays,
+        masks=LazyMasks(
+            {name: functools.partial(np.greater, value, 0) for name, value in arrays.items()}
+        ),
+        label_masks=LazyMasks(
+            {name: functools.partial(_bit_mask, codes, bit) for name, bit in label_bits.items()}
+        ),
+    )
+
+
+def _bit_mask(codes: np.ndarray, bit: int) -> np.ndarray:
+    return (codes & bit).astype(bool)
+
+
+class LazyMasks(collections.abc.Mapping):
+    """A read-only dict of boolean masks computed on first access.
+
+    Most callers read one or two masks; building all nine would cost about as much as the
+    extended-ground stage itself.
+    """
+
+    def __init__(self, makers: dict):
+        self._makers = dict(makers)
+        self._values: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._values:
+            self._values[name] = self._makers[name]()
+        return self._values[name]
+
+    def __iter__(self):
+        return iter(self._makers)
+
+    def __len__(self) -> int:
+        return len(self._makers)
+
+    def __repr__(self) -> str:
+        return f"LazyMasks({list(self._makers)})"
