@@ -62,3 +62,37 @@ def test_custom_metrics_fn_and_bad_input():
         DdadEvaluator().add("CAMERA_01", gt, gt, valid_mask=np.ones((2, 2), bool))
     with pytest.raises(ValueError, match="camera"):
         DdadEvaluator().add("", gt, gt)
+
+
+def test_evaluate_predictions_on_sample_frames(ddad_samples):
+    from data_pipelines.ddad.evaluation import evaluate_predictions
+    from data_pipelines.ddad.frames import iter_ddad_frames
+
+    frames = list(
+        iter_ddad_frames(
+            ddad_samples / "dgp_test_scene",
+            "val",
+            ["CAMERA_01", "CAMERA_09"],
+            masks_dir=ddad_samples / "masks",
+            scenes=["scene_02"],
+        )
+    )[:4]
+    seen = []
+
+    def predict(image, K, frame):
+        seen.append((image.shape, K[0, 0] / frame.K[0, 0]))
+        return np.full((96, 160), 20.0, np.float32)  # any resolution: resized to the GT
+
+    result = evaluate_predictions(frames, predict)
+    assert seen[0] == ((384, 640, 3), pytest.approx(640 / 1936))
+    expected = {}
+    for frame in frames:
+        gt = frame.ground_truth()
+        gt = gt[(gt > 1e-3) & (gt < 200.0)]
+        expected.setdefault(frame.camera, []).append(np.mean(np.abs(gt - 20.0) / gt))
+    for camera, values in expected.items():
+        assert result["per_camera"][camera]["abs_rel"] == pytest.approx(np.mean(values), rel=1e-6)
+        assert result["per_camera"][camera]["count"] == 2
+    pooled = np.mean([v for values in expected.values() for v in values])
+    assert result["pooled"]["abs_rel"] == pytest.approx(pooled, rel=1e-6)
+    assert set(result["frames"]) == {f.key for f in frames}

@@ -41,13 +41,15 @@ from data_pipelines.ddad.embodied import (
     make_ddad_segmenter,
     resize_labels,
 )
-from data_pipelines.ddad.frames import DdadFrame, find_scene_dataset, iter_ddad_frames
+from data_pipelines.ddad.frames import (
+    DDAD_FULL_SIZE,
+    DDAD_INPUT_SIZE,
+    DdadFrame,
+    find_scene_dataset,
+    iter_ddad_frames,
+    resize_rgb,
+)
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
-
-#: The training input size of the DDAD benchmark (height, width).
-DDAD_INPUT_SIZE = (384, 640)
-#: DDAD's full camera resolution (height, width).
-DDAD_FULL_SIZE = (1216, 1936)
 
 MANUAL_DOWNLOAD_INSTRUCTIONS = """\
 DDAD cannot be downloaded automatically (licence CC BY-NC-SA 4.0, Toyota Research Institute).
@@ -232,8 +234,7 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
                 f"image size of {frame.key} must be {DDAD_FULL_SIZE} (DDAD), got {frame.image_size}"
             )
         full = frame.load_image()
-        # INTER_AREA averages the ~3×3 source pixels of each target pixel (no aliasing).
-        image = cv2.resize(full, (width, height), interpolation=cv2.INTER_AREA)
+        image = resize_rgb(full, (height, width))
         labels = np.zeros((height, width), np.uint8)
         embodied = np.zeros((height, width), np.float32)
         caption = depth_text = ""

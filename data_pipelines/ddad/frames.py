@@ -10,6 +10,7 @@ import dataclasses
 import pathlib
 from collections.abc import Iterator, Sequence
 
+import cv2
 import numpy as np
 
 from data_pipelines.ddad import ground_truth
@@ -17,6 +18,11 @@ from data_pipelines.ddad.camera_plane import camera_ground_plane
 from data_pipelines.ddad.dgp_reader import DgpScene, load_image, read_scene, read_scene_dataset
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
 from ed_jax.geometry.intrinsics import resize_intrinsics
+
+#: The training and evaluation input size of the DDAD benchmark (height, width).
+DDAD_INPUT_SIZE = (384, 640)
+#: DDAD's full camera resolution (height, width).
+DDAD_FULL_SIZE = (1216, 1936)
 
 #: Name of the scene dataset JSON in the official DDAD archive (``ddad_train_val/ddad.json``).
 DDAD_SCENE_DATASET = "ddad.json"
@@ -46,6 +52,20 @@ def find_scene_dataset(root) -> pathlib.Path:
             f"{[c.name for c in candidates]} in {root}"
         )
     return candidates[0]
+
+
+def resize_rgb(image, image_size: tuple[int, int]) -> np.ndarray:
+    """Resizes an RGB image [H, W, 3] to (height, width) as the builder does (uint8).
+
+    INTER_AREA averages the ~3×3 source pixels behind each target pixel when shrinking
+    DDAD's 1936×1216 to 640×384 (no aliasing); its pixel grid matches
+    :func:`ed_jax.geometry.resize_intrinsics` (half-pixel centres).
+    """
+    image = np.asarray(image)
+    if tuple(image.shape[:2]) == tuple(image_size):
+        return image
+    height, width = image_size
+    return cv2.resize(image, (int(width), int(height)), interpolation=cv2.INTER_AREA)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,9 +103,10 @@ class DdadFrame:
         """Unique id "<scene>/<sample index>/<camera>"."""
         return f"{self.scene.name}/{self.sample_index:05d}/{self.camera}"
 
-    def load_image(self) -> np.ndarray:
-        """RGB uint8 [H, W, 3] at full resolution."""
-        return load_image(self.image_path)
+    def load_image(self, image_size: tuple[int, int] | None = None) -> np.ndarray:
+        """RGB uint8 [H, W, 3] at full resolution, or resized to ``image_size``."""
+        image = load_image(self.image_path)
+        return image if image_size is None else resize_rgb(image, image_size)
 
     def intrinsics(self, image_size: tuple[int, int] | None = None) -> np.ndarray:
         """K [3, 3] float64 for the image resized to ``image_size`` (default: full size)."""
