@@ -1,0 +1,204 @@
+"""The embodied-depth evaluation command on the real KITTI sample frames.
+
+The nominal-plane numbers are checked against an independent computation written here from
+the KITTI file formats (own calibration parsing, own Velodyne projection, own ray-plane
+depth), and against the reference numbers in kitti_samples/README.md.
+"""
+
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+from conftest import require_shared
+
+from ed_jax.embodied.kitti_frames import discover_frames
+from experiments import embodied_eval
+
+DRIVE = "2011_09_26_drive_0023_sync"
+# kitti_samples/README.md: (road within_5, within_10, ground within_5, within_10).
+REFERENCE = {"object": (0.508, 0.796, 0.403, 0.701), DRIVE: (0.452, 0.885, 0.453, 0.879)}
+GROUND_IDS = [6, 7, 8, 9, 10, 22]
+
+
+def parse_calibration(path):
+    values = {}
+    for line in pathlib.Path(path).read_text().splitlines():
+        key, _, rest = line.partition(":")
+        try:
+            values[key.strip()] = np.array([float(x) for x in rest.split()])
+        except ValueError:
+            pass
+    return values
+
+
+def independent_frame(samples, image_path):
+    """(labels, plane depth, gt) of one frame, computed without the library."""
+    relative = image_path.relative_to(samples)
+    labels = cv2.imread(str(samples / "labels_espnetv2" / relative), cv2.IMREAD_UNCHANGED)
+    height, width = labels.shape
+    if relative.parts[0] == "raw":
+        drive = image_path.parents[2]
+        cam = parse_calibration(drive.parent / "calib_cam_to_cam.txt")
+        P2 = cam["P_rect_02"].reshape(3, 4)
+        gt_png = drive / "proj_depth/velodyne_raw/image_02" / image_path.name
+        gt = cv2.imread(str(gt_png), cv2.IMREAD_UNCHANGED).astype(np.float64) / 256.0
+    else:
+        split = image_path.parent.parent
+        calib = parse_calibration(split / "calib" / f"{image_path.stem}.txt")
+        P2 = calib["P2"].reshape(3, 4)
+        R0 = np.eye(4)
+        R0[:3, :3] = calib["R0_rect"].reshape(3, 3)
+        Tr = np.eye(4)
+        Tr[:3] = calib["Tr_velo_to_cam"].reshape(3, 4)
+        scan = np.fromfile(split / "velodyne" / f"{image_path.stem}.bin", np.float32)
+        xyz1 = np.c_[scan.reshape(-1, 4)[:, :3], np.ones(scan.size // 4)]
+        p = xyz1 @ (P2 @ R0 @ Tr).T
+        p = p[p[:, 2] > 0.5]
+        u = np.round(p[:, 0] / p[:, 2]).astype(int)
+        v = np.round(p[:, 1] / p[:, 2]).astype(int)
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        gt = np.full((height, width), np.inf)
+        np.minimum.at(gt, (v[inside], u[inside]), p[inside, 2])  # the nearest point wins
+        gt[np.isinf(gt)] = 0.0
+    K = P2[:, :3]
+    # Nominal plane: 1.65 m under rectified camera 0; image_02's origin is K⁻¹·P2[:, 3] away.
+    normal = np.array([0.0, 1.0, 0.0])
+    offset = 1.65 + normal @ np.linalg.solve(K, P2[:, 3])
+    v_idx, u_idx = np.mgrid[0:height, 0:width]
+    rays = np.stack([u_idx, v_idx, np.ones_like(u_idx)], -1) @ np.linalg.inv(K).T
+    cosine = rays @ normal
+    with np.errstate(divide="ignore"):
+        depth = np.where(cosine > 0, offset / cosine, 0.0)
+    depth[depth > 80] = 0.0
+    return labels, depth, gt
+
+
+def independent_numbers(samples, image_paths):
+    counts = {"road": np.zeros(3), "ground": np.zeros(3)}
+    for image_path in image_paths:
+        labels, depth, gt = independent_frame(samples, image_path)
+        valid = (gt > 0) & (gt <= 80) & (depth > 0)
+        for name, mask in (("road", labels == 7), ("ground", np.isin(labels, GROUND_IDS))):
+            m = valid & mask
+            rel = np.abs(depth[m] - gt[m]) / gt[m]
+            counts[name] += [m.sum(), (rel < 0.05).sum(), (rel < 0.10).sum()]
+    return tuple(float(counts[n][k] / counts[n][0]) for n in ("road", "ground") for k in (1, 2))
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return require_shared("data", "kitti_samples")
+
+
+@pytest.fixture(scope="module")
+def nominal_results(samples, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "nominal.json"
+    embodied_eval.main(
+        [
+            "--kitti-root",
+            str(samples),
+            "--labels-root",
+            str(samples / "labels_espnetv2"),
+            "--plane",
+            "nominal",
+            "--out",
+            str(out),
+        ]
+    )
+    return json.loads(out.read_text())
+
+
+def test_discovery_finds_every_sample_frame_with_lidar(samples):
+    frames = discover_frames(samples)
+    kinds = {f.frame_id: f.gt_kind for f in frames}
+    assert len(frames) == 9
+    assert sum(k == "velodyne_raw" for k in kinds.values()) == 4
+    assert kinds["raw/2011_09_26/2011_09_26_drive_0000_sync/image_02/data/0000000000"] == (
+        "velodyne_points"
+    )
+    assert sum(f.group == "object" for f in frames) == 4
+
+
+def test_output_has_the_documented_shape(nominal_results):
+    assert set(nominal_results["pooled"]) == {
+        "surface",
+        "road",
+        "ground",
+        "extended_ground",
+        "scene",
+    }
+    frame = nominal_results["frames"][0]
+    assert set(frame) >= {"id", "plane", "stages"}
+    assert set(frame["plane"]) >= {"normal", "height"}
+    for stage in frame["stages"].values():
+        assert set(stage) == {"pixels", "within_5", "within_10", "abs_rel", "rmse"}
+    pooled_pixels = sum(f["stages"]["road"]["pixels"] for f in nominal_results["frames"])
+    assert nominal_results["pooled"]["road"]["pixels"] == pooled_pixels
+    # Scene is dense: at least every pixel any other stage covers.
+    assert (
+        nominal_results["pooled"]["scene"]["pixels"]
+        >= (nominal_results["pooled"]["extended_ground"]["pixels"])
+    )
+
+
+@pytest.mark.parametrize("group", ["object", DRIVE])
+def test_nominal_plane_matches_independent_computation_and_reference(
+    samples, nominal_results, group
+):
+    frames = [f for f in discover_frames(samples) if f.group == group]
+    assert len(frames) == 4
+    independent = independent_numbers(samples, [f.image_path for f in frames])
+    stages = nominal_results["pooled_by_group"][group]
+    ours = (
+        stages["road"]["within_5"],
+        stages["road"]["within_10"],
+        stages["ground"]["within_5"],
+        stages["ground"]["within_10"],
+    )
+    np.testing.assert_allclose(ours, independent, atol=0.01)
+    np.testing.assert_allclose(ours, REFERENCE[group], atol=0.01)
+    # The nominal plane is 1.65 m under camera 0, i.e. 1.65 + t_y under image_02.
+    heights = [f["plane"]["height"] for f in nominal_results["frames"] if f["group"] == group]
+    np.testing.assert_allclose(heights, 1.65, atol=0.01)
+
+
+def test_lidar_plane_beats_the_papers_road_accuracy(samples, tmp_path):
+    out = tmp_path / "lidar.json"
+    embodied_eval.main(
+        [
+            "--kitti-root",
+            str(samples),
+            "--labels-root",
+            str(samples / "labels_espnetv2"),
+            "--plane",
+            "lidar",
+            "--out",
+            str(out),
+        ]
+    )
+    results = json.loads(out.read_text())
+    eight = [f for f in results["frames"] if f["group"] in ("object", DRIVE)]
+    assert len(eight) == 8 and all(f["plane"]["source"] == "lidar" for f in eight)
+    road = [f["stages"]["road"] for f in eight]
+    within_10 = sum(s["within_10"] * s["pixels"] for s in road) / sum(s["pixels"] for s in road)
+    assert within_10 >= 0.93
+    for f in eight:  # fitted planes are plausible KITTI mountings (README: 1.55-1.71 m)
+        assert 1.5 < f["plane"]["height"] < 1.8 and abs(f["plane"]["pitch_deg"]) < 3
+
+
+def test_calib_plane_skips_frames_without_a_road_transform(samples, tmp_path):
+    with pytest.raises(SystemExit, match="no frame could be evaluated"):
+        embodied_eval.main(
+            [
+                "--kitti-root",
+                str(samples / "object"),
+                "--labels-root",
+                str(samples / "labels_espnetv2" / "object"),
+                "--plane",
+                "calib",
+                "--out",
+                str(tmp_path / "calib.json"),
+            ]
+        )
