@@ -1,0 +1,148 @@
+"""Per-example transforms of the input pipeline: crops, horizontal flip, photometric jitter.
+
+Each takes and returns an example dict. "Spatial" arrays are those whose first two dimensions
+equal the image's (image, depth, sparse_depth, labels, instances, embodied_depth, ...); the
+camera keys (K, plane_normal) are updated so that geometry stays consistent with the pixels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+KB_CROP_HEIGHT = 352
+KB_CROP_WIDTH = 1216
+
+
+def image_size(example: dict[str, Any]) -> tuple[int, int]:
+    """(H, W) of the example's image."""
+    image = example.get("image")
+    if image is None or np.ndim(image) != 3:
+        raise ValueError("example must hold an 'image' [H, W, 3]")
+    return int(image.shape[0]), int(image.shape[1])
+
+
+def spatial_keys(example: dict[str, Any]) -> list[str]:
+    """Keys of the arrays laid out like the image ([H, W, ...])."""
+    height, width = image_size(example)
+    return [
+        key
+        for key, value in example.items()
+        if isinstance(value, np.ndarray) and value.ndim >= 2 and value.shape[:2] == (height, width)
+    ]
+
+
+def crop(example: dict[str, Any], top: int, left: int, height: int, width: int) -> dict:
+    """Crops every spatial array to rows [top, top+height), cols [left, left+width); shifts K."""
+    full_height, full_width = image_size(example)
+    if not (0 <= top and top + height <= full_height and 0 <= left and left + width <= full_width):
+        raise ValueError(
+            f"crop (top={top}, left={left}, height={height}, width={width}) does not fit in "
+            f"the image of size {full_height}x{full_width}"
+        )
+    out = dict(example)
+    for key in spatial_keys(example):
+        out[key] = example[key][top : top + height, left : left + width]
+    if "K" in example:
+        K = np.array(example["K"], np.float32)
+        K[0, 2] -= left
+        K[1, 2] -= top
+        out["K"] = K
+    return out
+
+
+def kb_crop_offsets(height: int, width: int) -> tuple[int, int]:
+    """(top, left) of the KITTI benchmark crop (bottom 352 rows, centred 1216 columns).
+
+    Same rule as `ed_jax.geometry.kb_crop_offsets`.
+    """
+    if height < KB_CROP_HEIGHT or width < KB_CROP_WIDTH:
+        raise ValueError(
+            f"image size must be at least {KB_CROP_HEIGHT}x{KB_CROP_WIDTH} for the KB crop, "
+            f"got {height}x{width}"
+        )
+    return height - KB_CROP_HEIGHT, (width - KB_CROP_WIDTH) // 2
+
+
+def kb_crop(example: dict[str, Any]) -> dict:
+    """The KITTI benchmark crop 352 × 1216 (fixes the size of KITTI's varying frames)."""
+    top, left = kb_crop_offsets(*image_size(example))
+    return crop(example, top, left, KB_CROP_HEIGHT, KB_CROP_WIDTH)
+
+
+def random_crop(example: dict, size: tuple[int, int], rng: np.random.Generator) -> dict:
+    """A crop of `size` = (h, w) at a uniformly random position."""
+    height, width = image_size(example)
+    crop_height, crop_width = size
+    if crop_height > height or crop_width > width:
+        raise ValueError(f"crop_size {size} is larger than the image {height}x{width}")
+    top = int(rng.integers(0, height - crop_height + 1))
+    left = int(rng.integers(0, width - crop_width + 1))
+    return crop(example, top, left, crop_height, crop_width)
+
+
+def center_crop(example: dict, size: tuple[int, int]) -> dict:
+    """A crop of `size` = (h, w) at the centre (bottom-aligned rows would drop the road)."""
+    height, width = image_size(example)
+    crop_height, crop_width = size
+    if crop_height > height or crop_width > width:
+        raise ValueError(f"crop_size {size} is larger than the image {height}x{width}")
+    return crop(
+        example, (height - crop_height) // 2, (width - crop_width) // 2, crop_height, crop_width
+    )
+
+
+def horizontal_flip(example: dict[str, Any]) -> dict:
+    """Mirrors every spatial array left-right and the camera with it.
+
+    Under the integer-pixel-centre convention column u maps to W − 1 − u, so the principal
+    point becomes cx' = W − 1 − cx; the camera's x axis flips, so the ground normal's x
+    component changes sign (the roll flips, height and pitch stay).
+    """
+    _, width = image_size(example)
+    out = dict(example)
+    for key in spatial_keys(example):
+        out[key] = example[key][:, ::-1]
+    if "K" in example:
+        K = np.array(example["K"], np.float32)
+        K[0, 2] = (width - 1) - K[0, 2]
+        out["K"] = K
+    if "plane_normal" in example:
+        normal = np.array(example["plane_normal"], np.float32)
+        normal[0] = -normal[0]
+        out["plane_normal"] = normal
+    return out
+
+
+def to_float_image(image: np.ndarray) -> np.ndarray:
+    """uint8 [H, W, 3] → float32 in [0, 1] (float input is returned as float32)."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / np.float32(255.0)
+    return np.asarray(image, np.float32)
+
+
+def photometric(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    gamma_range: tuple[float, float] = (0.9, 1.1),
+    brightness_range: tuple[float, float] = (0.9, 1.1),
+    color_range: tuple[float, float] = (0.9, 1.1),
+) -> np.ndarray:
+    """BTS-style colour augmentation of a float image in [0, 1] (same ranges as BTS's KITTI).
+
+    Args:
+      image: [H, W, 3] float32 in [0, 1].
+      rng: the example's generator.
+      gamma_range, brightness_range, color_range: uniform ranges of the global gamma, the
+        global brightness factor and one factor per channel.
+
+    Returns:
+      [H, W, 3] float32 clipped to [0, 1].
+    """
+    gamma = np.float32(rng.uniform(*gamma_range))
+    brightness = np.float32(rng.uniform(*brightness_range))
+    colors = rng.uniform(*color_range, size=3).astype(np.float32)
+    out = np.power(image, gamma) * brightness * colors
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
