@@ -274,15 +274,30 @@ def infer_config(params: dict[str, np.ndarray], hf_config: dict | None = None) -
     )
 
 
+def _names(names: list[str], limit: int = 8) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (f" ... ({len(names) - limit} more)" if len(names) > limit else "")
+
+
+def _layers(names) -> int:
+    return len({name.split(".")[1] for name in names if name.startswith("resblocks.")})
+
+
 def assign_parameters(encoder: TextEncoder, params: dict[str, np.ndarray]) -> None:
     """Writes parameters (by path) into an encoder in place, checking names and shapes."""
     flat = nnx.to_flat_state(nnx.state(encoder, nnx.Param))
     expected = {".".join(map(str, path)): variable for path, variable in flat}
+    if _layers(params) != _layers(expected):
+        raise ValueError(
+            f"checkpoint has {_layers(params)} transformer layers, the encoder "
+            f"({encoder.config.width} wide) has {_layers(expected)}"
+        )
     missing = sorted(set(expected) - set(params))
     unexpected = sorted(set(params) - set(expected))
     if missing or unexpected:
         raise ValueError(
-            f"parameters do not match the encoder: missing {missing}, unexpected {unexpected}"
+            f"parameters do not match the encoder: missing [{_names(missing)}], "
+            f"unexpected [{_names(unexpected)}]"
         )
     for name, variable in expected.items():
         value = params[name]

@@ -1,0 +1,113 @@
+"""Encoder settings, batched feature encoding and the per-example feature cache."""
+
+import numpy as np
+import pytest
+from flax import nnx
+
+from ed_jax.text import (
+    TextEncoderSettings,
+    TextFeatureCache,
+    build_text_encoder,
+    cache_text_features,
+    encode_texts,
+    encoder_fingerprint,
+    load_text_encoder,
+    save_openai_npz,
+)
+
+TEXTS = [
+    "A road with a car ahead.",
+    "This object seems to be 7.9 m away and ranks as the 1st farthest in distance.",
+    "A sidewalk with trees on the left.",
+    "",
+    "A road with three cars on the left and buildings on both sides.",
+]
+
+
+@pytest.fixture(scope="module")
+def encoder_and_tokenizer():
+    return build_text_encoder(TextEncoderSettings(preset="tiny"), rngs=nnx.Rngs(0))
+
+
+def test_encode_texts_matches_direct_call_for_any_batch_size(encoder_and_tokenizer):
+    encoder, tokenizer = encoder_and_tokenizer
+    direct = np.asarray(encoder(tokenizer.encode_batch(TEXTS)))
+    for batch_size in (2, 5):
+        features = encode_texts(encoder, tokenizer, TEXTS, batch_size=batch_size)
+        assert features.shape == (5, 1024) and features.dtype == np.float32
+        np.testing.assert_allclose(features, direct, atol=1e-5)
+    assert not np.allclose(direct[0], direct[2], atol=1e-3)
+    assert encode_texts(encoder, tokenizer, []).shape == (0, 1024)
+    with pytest.raises(ValueError, match="sequence of strings"):
+        encode_texts(encoder, tokenizer, "one text")
+
+
+def test_cache_is_built_once_and_reused(encoder_and_tokenizer, tmp_path):
+    encoder, tokenizer = encoder_and_tokenizer
+    keys = [f"frame_{i:03d}" for i in range(len(TEXTS))]
+    path = tmp_path / "cache" / "text_features.npz"
+    cache = cache_text_features(path, keys, TEXTS, encoder, tokenizer, batch_size=2)
+    assert path.is_file()
+    np.testing.assert_allclose(
+        cache.lookup(["frame_004", "frame_001"]),
+        encode_texts(encoder, tokenizer, [TEXTS[4], TEXTS[1]]),
+        atol=1e-5,
+    )
+    written = path.stat().st_mtime_ns
+    again = cache_text_features(path, keys, TEXTS, encoder, tokenizer)
+    assert path.stat().st_mtime_ns == written  # reused, not recomputed
+    np.testing.assert_array_equal(again.features, cache.features)
+    with pytest.raises(KeyError, match="frame_999"):
+        cache.lookup(["frame_999"])
+    # Changed texts invalidate the cache.
+    changed = cache_text_features(path, keys, TEXTS[::-1], encoder, tokenizer)
+    np.testing.assert_allclose(
+        changed.lookup(["frame_000"]), cache.lookup(["frame_004"]), atol=1e-5
+    )
+    with pytest.raises(ValueError, match="keys and texts must align"):
+        cache_text_features(path, keys[:2], TEXTS, encoder, tokenizer)
+
+
+def test_cache_from_another_encoder_is_detected(encoder_and_tokenizer, tmp_path):
+    encoder, tokenizer = encoder_and_tokenizer
+    fingerprint = encoder_fingerprint(encoder, tokenizer)
+    assert fingerprint == encoder_fingerprint(encoder, tokenizer)
+    path = tmp_path / "features.npz"
+    cache_text_features(path, ["a", "b"], TEXTS[:2], encoder, tokenizer)
+    assert TextFeatureCache.load(path, fingerprint=fingerprint).texts.tolist() == TEXTS[:2]
+    save_openai_npz(encoder, tmp_path / "weights.npz")
+    other = load_text_encoder(tmp_path / "weights.npz", preset="tiny")
+    assert encoder_fingerprint(other, tokenizer) == fingerprint  # same weights, same fingerprint
+    other.ln_final.bias[...] = other.ln_final.bias[...] + 0.1
+    with pytest.raises(ValueError, match="another encoder"):
+        TextFeatureCache.load(path, fingerprint=encoder_fingerprint(other, tokenizer))
+    with pytest.raises(ValueError, match="unique"):
+        TextFeatureCache(
+            keys=np.array(["a", "a"]),
+            texts=np.array(["x", "y"]),
+            features=np.zeros((2, 3), np.float32),
+            fingerprint="",
+        )
+
+
+def test_settings_flag_and_validation(encoder_and_tokenizer, tmp_path):
+    assert TextEncoderSettings().frozen and TextEncoderSettings().cache_features
+    assert TextEncoderSettings().preset == "rn50"
+    assert not TextEncoderSettings(frozen=False).cache_features
+    with pytest.raises(ValueError, match="preset"):
+        TextEncoderSettings(preset="bert")
+    with pytest.raises(ValueError, match="frozen"):
+        TextEncoderSettings(frozen="yes")
+    with pytest.raises(ValueError, match="batch_size"):
+        TextEncoderSettings(batch_size=0)
+    encoder, _ = encoder_and_tokenizer
+    save_openai_npz(encoder, tmp_path / "tiny.npz")
+    loaded, _ = build_text_encoder(
+        TextEncoderSettings(preset="tiny", weights=str(tmp_path / "tiny.npz")), rngs=nnx.Rngs(1)
+    )
+    assert loaded.config == encoder.config
+    with pytest.raises(ValueError, match="checkpoint has 2 transformer layers.* has 12"):
+        build_text_encoder(
+            TextEncoderSettings(preset="vit_b32", weights=str(tmp_path / "tiny.npz")),
+            rngs=nnx.Rngs(1),
+        )
