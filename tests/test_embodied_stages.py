@@ -129,10 +129,8 @@ def test_scene_has_no_holes_and_sky_has_the_configured_value(fill):
     known = stages.extended_ground > 0
     np.testing.assert_array_equal(scene[known], stages.extended_ground[known])
     hole = scene[40:44, 0:6]
-    # Level camera: rows 40-43 lie between the road depths of rows 39 and 44. The pyramid
-    # blends known depths, so it stays inside; Telea extrapolates boundary gradients and can
-    # overshoot (seen here by up to ~45 %).
-    slack = 0.02 if fill == "fast" else 0.6
+    # Level camera: rows 40-43 lie between the road depths of rows 39 and 44.
+    slack = 0.02
     assert plane[44, 0] * (1 - slack) <= hole.min() and hole.max() <= plane[39, 0] * (1 + slack)
     assert np.all(scene[labels != SKY] <= 80.0)
 

@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 FILL_METHODS = ("fast", "telea")
+_TELEA_SCALE = 1000.0  # inpaint millimetres, see fill_telea
 
 
 def _check(depth: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -53,9 +54,12 @@ def fill_telea(depth: np.ndarray, holes: np.ndarray, *, radius: float = 5.0) -> 
         raise ValueError(f"radius must be > 0, got {radius}")
     if not holes.any() or holes.all():
         return np.where(holes, np.float32(0), depth)
-    source = np.where(holes, np.float32(0), depth)
+    # OpenCV's Telea (written for 8-bit intensities) leaves a checkerboard of about ±1.5
+    # *absolute* units on float input, i.e. ±1.5 m on metres (±12 % at 12.5 m); in
+    # millimetres it is ±1.5 mm.
+    source = np.where(holes, np.float32(0), depth) * np.float32(_TELEA_SCALE)
     filled = cv2.inpaint(source, holes.astype(np.uint8), float(radius), cv2.INPAINT_TELEA)
-    return np.where(holes, filled, depth).astype(np.float32)
+    return np.where(holes, filled / np.float32(_TELEA_SCALE), depth).astype(np.float32)
 
 
 @numba.njit(cache=True, nogil=True)
