@@ -130,3 +130,17 @@ def test_trained_merges_make_frequent_words_single_tokens():
     assert "farthest</w>" in vocabulary and "distance</w>" in vocabulary
     with pytest.raises(ValueError, match="vocab_size must be >= 514"):
         train_vocabulary(corpus, vocab_size=100)
+
+
+def test_ascii_fast_path_agrees_with_ftfy():
+    ftfy = pytest.importorskip("ftfy")
+    import html
+
+    from ed_jax.text.tokenizer import _WHITESPACE
+
+    rng = np.random.default_rng(0)
+    alphabet = [chr(c) for c in range(0x20, 0x7F) if c != ord("&")] + ["\t", "\n", "\r\n"]
+    for _ in range(2000):
+        text = "".join(rng.choice(alphabet, size=int(rng.integers(0, 40))))
+        reference = html.unescape(html.unescape(ftfy.fix_text(text))).strip()
+        assert clean_text(text) == _WHITESPACE.sub(" ", reference).strip().lower()

@@ -48,6 +48,7 @@ _PRE_TOKEN_PATTERN = r"""'s|'t|'re|'ve|'m|'ll|'d|[\p{L}]+|[\p{N}]|[^\s\p{L}\p{N}
 _WHITESPACE = re.compile(
     "[\t\n\x0b\x0c\r \x85\xa0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]+"
 )
+_PLAIN_ASCII = re.compile(r"[\t\n\r\x20-\x25\x27-\x7e]*")
 _CURLY_QUOTES = str.maketrans({"\u2018": "'", "\u2019": "'", "\u201c": '"', "\u201d": '"'})
 
 
@@ -76,7 +77,11 @@ def clean_text(text: str) -> str:
     Returns:
         The string the BPE sees, e.g. ``"  Mixed   CASE "`` -> ``"mixed case"``.
     """
-    text = html.unescape(html.unescape(_fix_text()(text))).strip()
+    # ftfy is the slowest step and leaves plain ASCII without '&' (no entities) and without
+    # control characters untouched (line breaks aside, which are collapsed below anyway).
+    if not _PLAIN_ASCII.fullmatch(text):
+        text = _fix_text()(text)
+    text = html.unescape(html.unescape(text)).strip()
     return _WHITESPACE.sub(" ", text).strip().lower()
 
 
