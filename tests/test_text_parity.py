@@ -9,19 +9,25 @@ Deselected by default (pyproject: -m 'not parity'). Run with:
 import numpy as np
 import pytest
 
+from ed_jax.text import load_text_encoder
+
 pytestmark = pytest.mark.parity
-
-torch = pytest.importorskip("torch", reason="parity test needs torch (see module docstring)")
-transformers = pytest.importorskip(
-    "transformers", reason="parity test needs transformers (see module docstring)"
-)
-
-from ed_jax.text import load_text_encoder  # noqa: E402
 
 VOCAB, CONTEXT = 99, 16
 
 
-def _random_hf_model(tmp_path, eos_token_id, hidden_act="quick_gelu"):
+@pytest.fixture
+def torch_and_transformers():
+    # Imported here, not at module level: collecting the default suite (which deselects
+    # this test) must not pay for importing torch.
+    torch = pytest.importorskip("torch", reason="parity test needs torch (see module docstring)")
+    transformers = pytest.importorskip(
+        "transformers", reason="parity test needs transformers (see module docstring)"
+    )
+    return torch, transformers
+
+
+def _random_hf_model(torch, transformers, tmp_path, eos_token_id, hidden_act):
     torch.manual_seed(0)
     config = transformers.CLIPTextConfig(
         vocab_size=VOCAB,
@@ -61,8 +67,11 @@ def _tokens(rng, batch, eot):
     ("eos_token_id", "hidden_act"),
     [(VOCAB - 1, "quick_gelu"), (2, "quick_gelu"), (VOCAB - 1, "gelu")],
 )
-def test_text_encoder_matches_transformers(tmp_path, eos_token_id, hidden_act):
-    model = _random_hf_model(tmp_path, eos_token_id, hidden_act)
+def test_text_encoder_matches_transformers(
+    torch_and_transformers, tmp_path, eos_token_id, hidden_act
+):
+    torch, transformers = torch_and_transformers
+    model = _random_hf_model(torch, transformers, tmp_path, eos_token_id, hidden_act)
     tokens = _tokens(np.random.default_rng(1), batch=5, eot=VOCAB - 1)
     with torch.no_grad():
         expected = model(input_ids=torch.from_numpy(tokens)).text_embeds.numpy()
