@@ -6,17 +6,19 @@
 
 For every camera frame: the road plane from the extrinsics (DDAD's vehicle frame has the
 road at z = 0) or, with ``--plane lidar``, a RANSAC plane fitted to the ground-truth
-LiDAR points on road pixels (an oracle diagnostic, not a camera-only method); labels from
-the segmenter (ESPNetv2 at 1024×640 for an ONNX spec); the five stages at full
-resolution; and, for each stage, over pixels where both the stage and the ground truth
-are valid (0 < gt ≤ 200 m): ``pixels``, ``within_5`` / ``within_10`` (fraction with
-|d − gt| / gt below 5 % / 10 %), ``abs_rel`` and ``rmse``. ``pooled`` weights every pixel
-equally. The JSON has the shape of ``experiments.embodied_eval``'s output.
+LiDAR points on road pixels (``ed_jax.embodied.lidar_plane``; an oracle diagnostic, not a
+camera-only method); labels from the segmenter (ESPNetv2 at 1024×640 for an ONNX spec);
+the five stages at full resolution; and, for each stage, over pixels where both the stage
+and the ground truth are valid (0 < gt ≤ 200 m): ``pixels``, ``within_5`` and
+``within_10`` (fraction with |d − gt| / gt below 5 % / 10 %), ``abs_rel`` and ``rmse``.
+``pooled`` weights every pixel equally (``ed_jax.embodied.accuracy``, the code of the
+KITTI tables). The JSON has the shape of ``experiments.embodied_eval``'s output.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -30,77 +32,53 @@ from data_pipelines.ddad.embodied import (
     make_ddad_segmenter,
 )
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
-from ed_jax.embodied.segmenter import make_segmenter
-from ed_jax.embodied.stages import STAGES
-from ed_jax.eval.metrics import compute_depth_metrics
-from ed_jax.geometry import depth_to_points, fit_plane_ransac
+from ed_jax.embodied import STAGES, lidar_plane, make_segmenter
+from ed_jax.embodied.accuracy import ErrorSums, error_sums
 
 ROAD_LABEL = 7
 PLANES = ("extrinsics", "lidar")
 
 
-def stage_statistics(depth: np.ndarray, gt: np.ndarray) -> dict:
-    """Agreement of one stage's valid pixels with the ground truth (see module doc)."""
-    if depth.size == 0:
-        return {"pixels": 0}
-    ratio = np.abs(depth - gt) / gt
-    metrics = compute_depth_metrics(depth, gt)
-    return {
-        "pixels": int(depth.size),
-        "within_5": float(np.mean(ratio < 0.05)),
-        "within_10": float(np.mean(ratio < 0.10)),
-        "abs_rel": metrics["abs_rel"],
-        "rmse": metrics["rmse"],
-    }
-
-
-def lidar_road_plane(frame: DdadFrame, gt: np.ndarray, labels: np.ndarray, seed: int = 0):
-    """RANSAC plane through the ground-truth points on road pixels (camera frame)."""
-    on_road = (gt > 0) & (labels == ROAD_LABEL)
-    if on_road.sum() < 3:
-        raise ValueError(f"frame {frame.key} has {on_road.sum()} LiDAR points on road pixels")
-    points = np.asarray(depth_to_points(frame.K, gt))[on_road]
-    normal, offset, _ = fit_plane_ransac(points, seed, threshold=0.05)
-    return np.asarray(normal, np.float32), float(offset)
+def lidar_road_plane(frame: DdadFrame, gt: np.ndarray, labels: np.ndarray):
+    """RANSAC plane through the ground-truth points on road pixels, or None if too few."""
+    plane = lidar_plane(frame.K, gt, labels == ROAD_LABEL, max_depth=DDAD_MAX_DEPTH)
+    return None if plane is None else (np.asarray(plane[0], np.float32), float(plane[1]))
 
 
 def evaluate_frames(frames: Sequence[DdadFrame], segmenter, *, plane: str = "extrinsics") -> dict:
     """Per-frame and pooled stage statistics (the JSON written by :func:`main`)."""
     if plane not in PLANES:
         raise ValueError(f"plane must be one of {PLANES}, got {plane!r}")
-    results, pooled_pairs = [], {stage: ([], []) for stage in STAGES}
+    results, pooled = [], {stage: ErrorSums() for stage in STAGES}
     for frame in frames:
         gt = frame.ground_truth()
         labels = segmenter.segment(frame.load_image(), image_path=str(frame.image_path))
+        plane_source = "extrinsics"
         if plane == "lidar":
-            normal, offset = lidar_road_plane(frame, gt, labels)
-            frame = DdadFrame(**{**vars(frame), "plane_normal": normal, "plane_offset": offset})
+            fitted = lidar_road_plane(frame, gt, labels)
+            if fitted is not None:  # otherwise keep the extrinsics plane, and say so
+                plane_source = "lidar"
+                frame = dataclasses.replace(frame, plane_normal=fitted[0], plane_offset=fitted[1])
         stages = frame_embodied_stages(frame, labels)
-        in_range = (gt > 0) & (gt <= DDAD_MAX_DEPTH)
         per_stage = {}
         for stage in STAGES:
-            depth = stages.stage(stage)
-            valid = in_range & (depth > 0)
-            per_stage[stage] = stage_statistics(depth[valid], gt[valid])
-            pooled_pairs[stage][0].append(depth[valid])
-            pooled_pairs[stage][1].append(gt[valid])
+            sums = error_sums(stages.stage(stage), gt, max_depth=DDAD_MAX_DEPTH)
+            per_stage[stage] = sums.summary()
+            pooled[stage] = pooled[stage] + sums
         results.append(
             {
                 "id": frame.key,
                 "plane": {
                     "normal": [float(v) for v in frame.plane_normal],
                     "height": float(frame.plane_offset),
+                    "source": plane_source,
                 },
                 "road_label_fraction": float(np.mean(labels == ROAD_LABEL)),
                 "stages": per_stage,
             }
         )
-    pooled = {
-        stage: stage_statistics(np.concatenate(depths), np.concatenate(gts))
-        for stage, (depths, gts) in pooled_pairs.items()
-        if depths
-    }
-    return {"plane": plane, "frames": results, "pooled": pooled}
+    summary = {stage: sums.summary() for stage, sums in pooled.items()}
+    return {"plane": plane, "frames": results, "pooled": summary}
 
 
 def markdown_table(result: dict) -> str:

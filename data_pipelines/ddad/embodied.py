@@ -13,8 +13,7 @@ import cv2
 import numpy as np
 
 from data_pipelines.ddad.frames import DdadFrame
-from ed_jax.embodied.segmenter import OnnxSegmenter, OnnxSegmenterConfig
-from ed_jax.embodied.stages import embodied_depth_stages
+from ed_jax.embodied import OnnxSegmenter, OnnxSegmenterConfig, embodied_depth_stages
 
 #: ESPNetv2 needs multiples of 32; 1024×640 (W×H) keeps DDAD's 1936:1216 aspect (1.59)
 #: within 0.5 % and is close to the 1024×512 the Cityscapes weights were trained at.
