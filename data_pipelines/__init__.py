@@ -4,4 +4,7 @@ Importing the package registers the TFDS builders (`synthetic_roads`, `kitti_eig
 `tfds.data_source(name, split=..., data_dir=...)` finds them.
 """
 
-from data_pipelines import synthetic_roads  # noqa: F401  (registers the builder)
+from data_pipelines import (
+    kitti_eigen,  # noqa: F401, E402  (registers the builder)
+    synthetic_roads,  # noqa: F401  (registers the builder)
+)

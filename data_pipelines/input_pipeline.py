@@ -41,6 +41,7 @@ DEFAULT_KEYS = (
     "plane_offset",
     "caption",
     "depth_text",
+    "has_depth",
 )
 
 
@@ -99,20 +100,30 @@ class ExampleTransform:
         return out
 
 
+# Depth-like keys; stored as uint16 they are KITTI's encoding (metres × 256, 0 = invalid).
+DEPTH_KEYS = ("depth", "sparse_depth", "embodied_depth")
+
+
 def normalize_example(example: dict[str, Any]) -> dict[str, Any]:
-    """TFDS output → the in-memory form: str for text, NumPy arrays for numbers."""
+    """TFDS output → the in-memory form.
+
+    Text bytes → str; Python numbers → 0-d arrays; single-channel images [H, W, 1] of labels,
+    instances and depths → [H, W]; uint16 depths → float32 metres (/ 256).
+    """
     out = {}
     for key, value in example.items():
         if isinstance(value, bytes):
-            out[key] = value.decode("utf-8")
+            value = value.decode("utf-8")
         elif isinstance(value, np.str_):
-            out[key] = str(value)
-        elif isinstance(value, (float, int, np.floating, np.integer)) and not isinstance(
-            value, bool
-        ):
-            out[key] = np.asarray(value)
-        else:
-            out[key] = value
+            value = str(value)
+        elif isinstance(value, (bool, float, int, np.generic)):
+            value = np.asarray(value)
+        elif isinstance(value, np.ndarray) and key in (*DEPTH_KEYS, "labels", "instances"):
+            if value.ndim == 3 and value.shape[-1] == 1:
+                value = value[..., 0]
+            if key in DEPTH_KEYS and value.dtype == np.uint16:
+                value = value.astype(np.float32) / np.float32(256.0)
+        out[key] = value
     return out
 
 

@@ -1,0 +1,199 @@
+"""KITTI Eigen builder and validator on the real sample frames, laid out as a miniature
+manual-download folder (symlinks) with a miniature split file made here."""
+
+import os
+
+import numpy as np
+import pytest
+import tensorflow_datasets as tfds
+
+import data_pipelines  # noqa: F401  (registers the builders)
+from data_pipelines.input_pipeline import make_input_pipeline, normalize_example
+from data_pipelines.kitti_eigen import KittiEigenConfig, decode_depth_png
+from data_pipelines.kitti_layout import packaged_split_file, read_split_file
+from data_pipelines.kitti_validate import format_report, main, validate
+
+DATE = "2011_09_26"
+D23 = "2011_09_26_drive_0023_sync"
+D00 = "2011_09_26_drive_0000_sync"
+
+
+def _link(source, target):
+    target.parent.mkdir(parents=True, exist_ok=True)
+    os.symlink(source, target)
+
+
+@pytest.fixture
+def manual_dir(kitti_samples, tmp_path):
+    """raw/ with per-file links, one annotated map, label maps; the split lists 4 frames."""
+    raw = kitti_samples / "raw" / DATE
+    root = tmp_path / "kitti"
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+        _link(raw / name, root / "raw" / DATE / name)
+    for frame in ("0000000000", "0000000001", "0000000002"):
+        image = f"{D23}/image_02/data/{frame}.png"
+        _link(raw / image, root / "raw" / DATE / image)
+        scan = f"{D23}/proj_depth/velodyne_raw/image_02/{frame}.png"
+        _link(raw / scan, root / "raw" / DATE / scan)
+    _link(
+        raw / f"{D00}/image_02/data/0000000000.png",
+        root / "raw" / DATE / D00 / "image_02" / "data" / "0000000000.png",
+    )
+    _link(
+        raw / f"{D00}/velodyne_points/data/0000000000.bin",
+        root / "raw" / DATE / D00 / "velodyne_points" / "data" / "0000000000.bin",
+    )
+    # The samples have no annotated map: frame 0's projected scan (the same uint16 / 256
+    # format) stands in for it, so the annotated reader runs on real KITTI bytes.
+    _link(
+        raw / f"{D23}/proj_depth/velodyne_raw/image_02/0000000000.png",
+        root
+        / "data_depth_annotated"
+        / "train"
+        / D23
+        / "proj_depth"
+        / "groundtruth"
+        / "image_02"
+        / "0000000000.png",
+    )
+    labels = kitti_samples / "labels_espnetv2" / "raw" / DATE
+    for drive, frame in (
+        (D23, "0000000000"),
+        (D23, "0000000001"),
+        (D23, "0000000002"),
+        (D00, "0000000000"),
+    ):
+        relative = f"{drive}/image_02/data/{frame}.png"
+        _link(labels / relative, root / "labels" / DATE / relative)
+    lines = [
+        f"{DATE}/{D23}/image_02/data/0000000000.png "
+        f"{D23}/proj_depth/groundtruth/image_02/0000000000.png 721.5377",
+        f"{DATE}/{D23}/image_02/data/0000000001.png "
+        f"{D23}/proj_depth/groundtruth/image_02/0000000001.png 721.5377",
+        f"{DATE}/{D00}/image_02/data/0000000000.png None 721.5377",
+        f"{DATE}/{D23}/image_02/data/0000000002.png None 721.5377",
+    ]
+    split_file = tmp_path / "mini_test.txt"
+    split_file.write_text("\n".join(lines))
+    return root, split_file
+
+
+def test_shipped_split_lists_have_the_benchmark_counts():
+    train = read_split_file(packaged_split_file("train"))
+    test = read_split_file(packaged_split_file("test"))
+    assert len(train) == 23158
+    assert len(test) == 697
+    assert sum(e.groundtruth is not None for e in test) == 652
+    assert test[0].date == "2011_09_26" and test[0].drive == "2011_09_26_drive_0002_sync"
+
+
+def _build(manual_dir, tmp_path, **config):
+    root, split_file = manual_dir
+    config = KittiEigenConfig(name="mini", split_files={"test": str(split_file)}, **config)
+    builder = tfds.builder("kitti_eigen", config=config, data_dir=tmp_path / "tfds")
+    builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=str(root)))
+    return builder.as_data_source(split="test")
+
+
+def test_builder_reads_real_frames_with_annotated_or_projected_depth(
+    manual_dir, kitti_samples, tmp_path
+):
+    from ed_jax.geometry import project_velodyne, read_kitti_raw_calibration, read_velodyne_bin
+
+    source = _build(manual_dir, tmp_path)
+    assert len(source) == 4
+    examples = [normalize_example(source[i]) for i in range(4)]
+    assert [e["depth_source"] for e in examples] == [
+        "annotated",
+        "velodyne_raw",
+        "velodyne_projected",
+        "velodyne_raw",
+    ]
+    raw = kitti_samples / "raw" / DATE
+    first = examples[0]
+    assert first["image"].shape == (375, 1242, 3) and first["image"].dtype == np.uint8
+    expected = decode_depth_png(raw / D23 / "proj_depth/velodyne_raw/image_02/0000000000.png")
+    np.testing.assert_array_equal(first["depth"], expected)
+    assert 15_000 < (first["depth"] > 0).sum() < 25_000
+    assert first["K"][0, 0] == pytest.approx(721.5377, rel=1e-6)
+    assert first["plane_offset"] == pytest.approx(1.65, abs=0.01)
+    np.testing.assert_allclose(first["plane_normal"], [0, 1, 0], atol=1e-6)
+
+    projected = examples[2]
+    calibration = read_kitti_raw_calibration(raw)
+    scan = read_velodyne_bin(raw / D00 / "velodyne_points/data/0000000000.bin")
+    reference = project_velodyne(scan, calibration.velo_to_image, 375, 1242)
+    # Stored as uint16 / 256: exact to 1/512 m.
+    np.testing.assert_allclose(projected["depth"], reference, atol=1 / 512 + 1e-6)
+    valid = projected["depth"][projected["depth"] > 0]
+    assert 15_000 < valid.size < 25_000 and 2.0 < valid.min() and valid.max() < 120.0
+    # Decoded RGB equals the PNG read with OpenCV (BGR) reversed.
+    import cv2
+
+    bgr = cv2.imread(str(raw / D23 / "image_02/data/0000000000.png"))
+    np.testing.assert_array_equal(first["image"], bgr[..., ::-1])
+
+    batch = next(make_input_pipeline(source, batch_size=2, seed=0, train=True, crop="kb"))
+    assert batch["image"].shape == (2, 352, 1216, 3) and batch["depth"].shape == (2, 352, 1216)
+
+
+def test_builder_with_labels_captions_and_embodied_depth(manual_dir, tmp_path):
+    source = _build(manual_dir, tmp_path, with_labels=True, captions="captioner", with_derived=True)
+    example = normalize_example(source[0])
+    assert example["labels"].shape == (375, 1242) and example["labels"].dtype == np.uint8
+    assert (example["labels"] == 7).mean() > 0.1
+    assert example["embodied_depth"].shape == (375, 1242)
+    assert np.all(example["embodied_depth"] > 0)
+    # Road pixels carry the nominal plane's depth: compare with the projected LiDAR there.
+    road = (example["labels"] == 7) & (example["depth"] > 0) & (example["depth"] < 30)
+    ratio = example["embodied_depth"][road] / example["depth"][road]
+    assert abs(np.median(ratio) - 1) < 0.1
+    assert example["caption"].startswith("A ")
+    assert "m away" in example["depth_text"]
+
+
+def test_validator_reports_a_deliberately_removed_file(manual_dir, capsys):
+    root, split_file = manual_dir
+    report = validate(root, {"mini": str(split_file)})
+    assert report.splits[0].images_found == 4 and report.splits[0].images_missing == []
+    assert report.splits[0].groundtruth_found == 1
+    assert len(report.splits[0].groundtruth_missing) == 1  # frame 1 lists one, none exists
+    removed = root / "raw" / DATE / D23 / "image_02" / "data" / "0000000001.png"
+    removed.unlink()  # a link in tmp_path, not the shared file
+    (root / "raw" / DATE / "2011_09_26_drive_0099_sync").mkdir()
+    report = validate(root, {"mini": str(split_file)})
+    assert report.splits[0].images_found == 3
+    assert report.splits[0].images_missing == [str(removed)]
+    assert not report.complete
+    assert report.extra_drives == [f"{DATE}/2011_09_26_drive_0099_sync"]
+    assert D23 in report.downloads and "data_depth_annotated" in report.downloads
+    assert report.downloads[D23].endswith("2011_09_26_drive_0023_sync.zip")
+    text = format_report(report)
+    assert "1 missing" in text and str(removed) in text and "INCOMPLETE" in text
+    status = main(["--root", str(root), "--split-file", str(split_file)])
+    assert status == 1
+    assert str(removed) in capsys.readouterr().out
+
+
+def test_builder_fails_clearly_on_a_missing_image_and_can_skip_it(manual_dir, tmp_path):
+    root, _ = manual_dir
+    (root / "raw" / DATE / D23 / "image_02" / "data" / "0000000002.png").unlink()
+    with pytest.raises(ValueError, match="kitti_validate"):
+        _build(manual_dir, tmp_path)
+    source = _build(manual_dir, tmp_path / "skip", skip_missing=True)
+    assert len(source) == 3
+
+
+def test_bad_config_raises_value_error(tmp_path):
+    with pytest.raises(ValueError, match="depth_source"):
+        tfds.builder(
+            "kitti_eigen",
+            config=KittiEigenConfig(name="bad", depth_source="lidar"),
+            data_dir=tmp_path,
+        )
+    with pytest.raises(ValueError, match="with_labels"):
+        tfds.builder(
+            "kitti_eigen",
+            config=KittiEigenConfig(name="bad2", with_derived=True),
+            data_dir=tmp_path,
+        )
