@@ -9,6 +9,8 @@ from ed_jax.text import (
     SceneCaptioner,
     depth_sentences,
     describe_objects,
+    describe_scene,
+    load_tokenizer,
     ordinal,
     segment_objects,
 )
@@ -241,3 +243,35 @@ def test_real_kitti_frame_objects_and_caption(kitti_samples):
         r.class_id == CAR for r in components
     )
     assert all((r.instance_id >> 8) == r.class_id for r in with_instances)
+
+
+def test_grouped_median_and_mean_match_numpy_per_object():
+    rng = np.random.default_rng(4)
+    labels = rng.choice([CAR, PERSON, ROAD], size=(40, 40), p=[0.4, 0.2, 0.4]).astype(np.uint8)
+    depth = rng.uniform(0.0, 60.0, (40, 40)).astype(np.float32)
+    depth[rng.random((40, 40)) < 0.3] = 0.0
+    region_map, regions = segment_objects(labels, min_pixels=3, connectivity=4)
+    for statistic, reference in (("median", np.median), ("mean", np.mean)):
+        objects = describe_objects(
+            depth, labels, statistic=statistic, segmentation=(region_map, regions)
+        )
+        assert len(objects) >= 5
+        for obj in objects:
+            values = depth[region_map == obj.region.region_id]
+            values = values[values > 0]
+            assert obj.valid_pixel_count == values.size
+            assert obj.depth == pytest.approx(float(reference(values)), rel=1e-6)
+
+
+def test_describe_scene_puts_it_together():
+    labels, instances, depth, truth = synthetic_scene()
+    tokenizer = load_tokenizer()
+    scene = describe_scene(depth, labels, instances, captioner=SceneCaptioner(min_pixels=10))
+    assert scene.caption == SceneCaptioner(min_pixels=10).caption(labels, instances)
+    assert [o.region.instance_id for o in scene.objects] == sorted(truth, key=truth.get)
+    assert scene.sentences == depth_sentences(scene.objects)
+    assert scene.depth_text == " ".join(scene.sentences)
+    assert scene.combined.startswith(scene.caption + " " + scene.sentences[0])
+    assert tokenizer.count_tokens(scene.combined) <= 77
+    given = describe_scene(depth, labels, instances, caption="A street.", use_depth=False)
+    assert given.combined == "A street."

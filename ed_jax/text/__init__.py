@@ -2,10 +2,10 @@
 
 Typical use::
 
-    objects = describe_objects(scene_depth, labels, instances)
-    text = combine_text(SceneCaptioner().caption(labels, instances), depth_sentences(objects),
-                        tokenizer=tokenizer)
-    features = encode_texts(encoder, tokenizer, [text])  # [1, 1024]
+    tokenizer = load_tokenizer("bpe_simple_vocab_16e6.txt.gz")  # CLIP's vocabulary
+    encoder = load_text_encoder("clip_rn50_text.safetensors")  # real CLIP RN50 weights
+    scene = describe_scene(scene_depth, labels, instances, tokenizer=tokenizer)
+    features = encode_texts(encoder, tokenizer, [scene.combined])  # [1, 1024]
 """
 
 from ed_jax.text.captions import Captioner, CaptionFiles, SceneCaptioner
@@ -26,6 +26,7 @@ from ed_jax.text.depth_descriptions import (
     ordinal,
 )
 from ed_jax.text.objects import ObjectRegion, segment_objects
+from ed_jax.text.scene_text import SceneText, describe_scene
 from ed_jax.text.text_encoder import (
     TEXT_ENCODER_PRESETS,
     TextEncoder,
@@ -55,6 +56,7 @@ __all__ = [
     "ObjectDepth",
     "ObjectRegion",
     "SceneCaptioner",
+    "SceneText",
     "TextEncoder",
     "TextEncoderConfig",
     "TextEncoderSettings",
@@ -67,6 +69,7 @@ __all__ = [
     "depth_sentence",
     "depth_sentences",
     "describe_objects",
+    "describe_scene",
     "encode_texts",
     "encoder_fingerprint",
     "fit_sentences",

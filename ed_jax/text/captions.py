@@ -119,10 +119,13 @@ class SceneCaptioner:
         self.max_object_phrases = int(max_object_phrases)
         self.max_stuff_phrases = int(max_stuff_phrases)
 
-    def _object_phrases(self, labels, instances) -> list[str]:
-        _, regions = segment_objects(
+    def segment(self, labels, instances=None):
+        """`segment_objects` with this captioner's object classes and minimum size."""
+        return segment_objects(
             labels, instances, object_classes=self.object_classes, min_pixels=self.min_pixels
         )
+
+    def _object_phrases(self, labels, regions) -> list[str]:
         width = labels.shape[1]
         counts: dict[int, dict[str, int]] = {}
         for region in regions:
@@ -160,12 +163,13 @@ class SceneCaptioner:
             found.append((-area, f"{phrase} {position}"))
         return [phrase for _, phrase in sorted(found)]
 
-    def caption(self, labels, instances=None) -> str:
+    def caption(self, labels, instances=None, *, segmentation=None) -> str:
         """Caption of one segmented image.
 
         Args:
             labels: [H, W] Cityscapes label ids.
             instances: optional [H, W] instance ids (0 = none).
+            segmentation: `self.segment(labels, instances)` when already computed.
 
         Returns:
             One sentence, e.g. "A road with three cars on the left and trees on the right."
@@ -179,7 +183,8 @@ class SceneCaptioner:
             ground_class, subject = None, "A scene"
         else:
             subject = GROUND_SUBJECTS[ground_class]
-        phrases = self._object_phrases(labels, instances)[: self.max_object_phrases]
+        _, regions = self.segment(labels, instances) if segmentation is None else segmentation
+        phrases = self._object_phrases(labels, regions)[: self.max_object_phrases]
         phrases += self._stuff_phrases(labels, ground_class)[: self.max_stuff_phrases]
         if not phrases:
             return f"{subject}."

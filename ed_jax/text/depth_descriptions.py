@@ -22,7 +22,7 @@ from ed_jax.text.objects import ObjectRegion, segment_objects
 DEPTH_TEMPLATE = (
     "{subject} seems to be {depth} m away and ranks as the {rank} farthest in distance."
 )
-_STATISTICS = {"median": np.median, "mean": np.mean}
+_STATISTICS = ("median", "mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +48,32 @@ class ObjectDepth:
     region: ObjectRegion
 
 
+def _region_statistics(depth, region_map, count: int, statistic: str):
+    """Per-region statistic of the valid (> 0) depths, in one sort instead of one mask per object.
+
+    Returns:
+        values: [count + 1] float64, values[k] for region k (0 = background, unused).
+        valid_counts: [count + 1] valid pixels per region.
+    """
+    valid = (region_map > 0) & (depth > 0)
+    ids = region_map[valid].astype(np.int64)
+    values = depth[valid].astype(np.float64)
+    valid_counts = np.bincount(ids, minlength=count + 1)
+    out = np.zeros(count + 1, np.float64)
+    if statistic == "mean":
+        sums = np.bincount(ids, weights=values, minlength=count + 1)
+        np.divide(sums, valid_counts, out=out, where=valid_counts > 0)
+        return out, valid_counts
+    order = np.lexsort((values, ids))  # by region, then by depth
+    ordered = values[order]
+    starts = np.concatenate([[0], np.cumsum(valid_counts)[:-1]])
+    present = valid_counts > 0
+    low = starts[present] + (valid_counts[present] - 1) // 2
+    high = starts[present] + valid_counts[present] // 2
+    out[present] = 0.5 * (ordered[low] + ordered[high])  # the median, as np.median defines it
+    return out, valid_counts
+
+
 def ordinal(number: int) -> str:
     """English ordinal: 1st, 2nd, 3rd, 4th, 11th, 12th, 13th, 21st, 22nd, 101st, 111th."""
     if int(number) != number or number < 0:
@@ -68,6 +94,7 @@ def describe_objects(
     min_pixels: int = 50,
     statistic: str = "median",
     max_depth: float | None = None,
+    segmentation: tuple[np.ndarray, Sequence[ObjectRegion]] | None = None,
 ) -> list[ObjectDepth]:
     """Objects of a scene with their depths, nearest first.
 
@@ -81,6 +108,9 @@ def describe_objects(
         min_pixels: minimum object size in pixels.
         statistic: "median" (robust to boundary pixels that hit the background) or "mean".
         max_depth: optional cap on d_i in metres (e.g. the model's max depth).
+        segmentation: `segment_objects(labels, instances, ...)` when already computed
+            (the captioner uses the same objects); then `instances`, `object_classes`
+            and `min_pixels` are not used.
 
     Returns:
         One `ObjectDepth` per object with at least one valid depth pixel, sorted by
@@ -99,19 +129,26 @@ def describe_objects(
     if max_depth is not None and not max_depth > 0:
         raise ValueError(f"max_depth must be > 0, got {max_depth!r}")
 
-    region_map, regions = segment_objects(
-        labels, instances, object_classes=object_classes, min_pixels=min_pixels
-    )
+    if segmentation is None:
+        segmentation = segment_objects(
+            labels, instances, object_classes=object_classes, min_pixels=min_pixels
+        )
+    region_map, regions = segmentation
+    if np.shape(region_map) != labels.shape:
+        raise ValueError(
+            f"segmentation's region map must have the labels' shape {labels.shape}, "
+            f"got {np.shape(region_map)}"
+        )
+    values, valid_counts = _region_statistics(depth, region_map, len(regions), statistic)
     measured = []
     for region in regions:
-        values = depth[region_map == region.region_id]
-        values = values[values > 0]
-        if values.size == 0:
+        valid = int(valid_counts[region.region_id])
+        if valid == 0:
             continue
-        d = float(_STATISTICS[statistic](values))
+        d = float(values[region.region_id])
         if max_depth is not None:
             d = min(d, float(max_depth))
-        measured.append((d, region, int(values.size)))
+        measured.append((d, region, valid))
     measured.sort(key=lambda item: (item[0], -item[1].pixel_count, item[1].class_id))
     return [
         ObjectDepth(
