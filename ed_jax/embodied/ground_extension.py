@@ -33,34 +33,46 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _interpolate_run(r, start, stop, out):
+    """Fills the zeros of ``out[r, start:stop]`` linearly between the nearest non-zero
+    values to the left and right (the nearer one only, past the last / before the first)."""
+    left = -1
+    for k in range(start, stop):
+        if out[r, k] > 0:
+            if left < 0:
+                for j in range(start, k):
+                    out[r, j] = out[r, k]
+            elif k - left > 1:
+                a = out[r, left]
+                step = (out[r, k] - a) / (k - left)
+                for j in range(left + 1, k):
+                    out[r, j] = a + step * (j - left)
+            left = k
+    if left >= 0:
+        for j in range(left + 1, stop):
+            out[r, j] = out[r, left]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _interpolate_runs(r, vertical, segment, out):
-    """Rule 2 on row ``r``: interpolation inside each same-segment run of upright pixels."""
+    """Rule 2 on row ``r``: interpolation inside each same-segment run of upright pixels that
+    has a pixel without depth (runs without one are left alone, so rows cost little when
+    only a few pixels are missing)."""
     cols = out.shape[1]
     c = 0
     while c < cols:
-        if not vertical[r, c]:
+        if not vertical[r, c] or out[r, c] > 0:
             c += 1
             continue
-        start = c
         seg = segment[r, c]
-        while c < cols and vertical[r, c] and segment[r, c] == seg:
-            c += 1
-        stop = c  # the run is [start, stop)
-        left = -1
-        for k in range(start, stop):
-            if out[r, k] > 0:
-                if left < 0:
-                    for j in range(start, k):
-                        out[r, j] = out[r, k]
-                elif k - left > 1:
-                    a = out[r, left]
-                    step = (out[r, k] - a) / (k - left)
-                    for j in range(left + 1, k):
-                        out[r, j] = a + step * (j - left)
-                left = k
-        if left >= 0:
-            for j in range(left + 1, stop):
-                out[r, j] = out[r, left]
+        start = c
+        while start > 0 and vertical[r, start - 1] and segment[r, start - 1] == seg:
+            start -= 1
+        stop = c + 1
+        while stop < cols and vertical[r, stop] and segment[r, stop] == seg:
+            stop += 1
+        _interpolate_run(r, start, stop, out)  # the run is [start, stop)
+        c = stop
 
 
 @numba.njit(cache=True, nogil=True)
