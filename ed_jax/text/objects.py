@@ -129,13 +129,28 @@ def segment_objects(
         mask = unassigned & (labels == class_id)
         if mask.sum() < min_pixels:
             continue
-        count, components, stats, _ = cv2.connectedComponentsWithStats(
+        count, components, stats, centroids = cv2.connectedComponentsWithStats(
             mask.astype(np.uint8), connectivity=connectivity
         )
+        # cv2's statistics give size, box and centroid without one full-image mask per component.
+        new_ids = np.zeros(count, np.int32)
         for component in range(1, count):  # 0 is the background
-            if stats[component, cv2.CC_STAT_AREA] < min_pixels:
+            area = int(stats[component, cv2.CC_STAT_AREA])
+            if area < min_pixels:
                 continue
-            component_mask = components == component
-            regions.append(_region(len(regions) + 1, class_id, component_mask, 0))
-            region_map[component_mask] = len(regions)
+            left, top, w, h = (int(v) for v in stats[component, :4])
+            regions.append(
+                ObjectRegion(
+                    region_id=len(regions) + 1,
+                    class_id=class_id,
+                    class_name=class_name(class_id),
+                    pixel_count=area,
+                    centroid=(float(centroids[component, 0]), float(centroids[component, 1])),
+                    bbox=(left, top, w, h),
+                    instance_id=0,
+                )
+            )
+            new_ids[component] = len(regions)
+        # Components lie on still-unassigned pixels, where region_map is 0.
+        region_map += new_ids[components]
     return region_map, regions

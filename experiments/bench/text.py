@@ -5,8 +5,8 @@
 Prints one JSON object:
   tokenizer_sentences_per_s: {bundled, clip}  encode_batch on 2048 T_combined-style texts
   encoder_rn50_ms_per_batch8: jitted rn50 text encoder forward, batch 8 x 77 tokens
-  describe_and_caption_ms_per_frame: objects + depth sentences + caption + T_combined on a
-      375 x 1242 synthetic street frame
+  describe_and_caption_ms_per_frame: describe_scene (objects, depth sentences, caption,
+      T_combined with CLIP's vocabulary) on a 375 x 1242 synthetic street frame with 16 objects
 All timings are medians over `--repeats` runs after one warm-up run.
 """
 
@@ -26,9 +26,9 @@ from flax import nnx
 from ed_jax.text import (
     SceneCaptioner,
     TextEncoder,
-    combine_text,
     depth_sentences,
     describe_objects,
+    describe_scene,
     load_tokenizer,
     make_encode_fn,
 )
@@ -100,13 +100,9 @@ def main() -> None:
 
     labels, depth = street_frame()
     tokenizer = tokenizers.get("clip", tokenizers["bundled"])
-    captioner = SceneCaptioner()
 
     def describe():
-        objects = describe_objects(depth, labels)
-        return combine_text(
-            captioner.caption(labels), depth_sentences(objects), tokenizer=tokenizer
-        )
+        return describe_scene(depth, labels, tokenizer=tokenizer).combined
 
     result["describe_and_caption_ms_per_frame"] = round(
         1000 * median_seconds(describe, args.repeats), 2
