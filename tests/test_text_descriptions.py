@@ -275,3 +275,36 @@ def test_describe_scene_puts_it_together():
     assert tokenizer.count_tokens(scene.combined) <= 77
     given = describe_scene(depth, labels, instances, caption="A street.", use_depth=False)
     assert given.combined == "A street."
+
+
+def test_real_kitti_depth_sentences_from_embodied_scene_depth(kitti_samples):
+    from ed_jax.embodied import embodied_depth_stages
+    from ed_jax.geometry import plane_from_height_pitch_roll, read_kitti_raw_calibration
+
+    drive = "raw/2011_09_26/2011_09_26_drive_0023_sync"
+    labels = cv2.imread(
+        str(kitti_samples / "labels_espnetv2" / drive / "image_02/data/0000000001.png"),
+        cv2.IMREAD_UNCHANGED,
+    )
+    lidar = (
+        cv2.imread(
+            str(kitti_samples / drive / "proj_depth/velodyne_raw/image_02/0000000001.png"),
+            cv2.IMREAD_UNCHANGED,
+        )
+        / 256.0
+    )
+    calibration = read_kitti_raw_calibration(kitti_samples / "raw/2011_09_26")
+    normal, offset = plane_from_height_pitch_roll(1.65)
+    stages = embodied_depth_stages(
+        np.asarray(calibration.K), np.asarray(normal), float(offset), labels
+    )
+    scene = describe_scene(stages.scene, labels, tokenizer=load_tokenizer())
+    assert [o.rank for o in scene.objects] == list(range(1, len(scene.objects) + 1))
+    assert all(o.class_id in (24, 25, 26, 27, 28, 29, 30, 31, 32, 33) for o in scene.objects)
+    # The big car beside the camera: its embodied distance agrees with the LiDAR's.
+    car = max(scene.objects, key=lambda o: o.pixel_count)
+    with_lidar = describe_objects(lidar, labels, segmentation=SceneCaptioner().segment(labels))
+    car_lidar = next(o for o in with_lidar if o.region.region_id == car.region.region_id)
+    assert car_lidar.valid_pixel_count > 1000
+    assert car.depth == pytest.approx(car_lidar.depth, rel=0.2)
+    assert scene.combined.startswith(scene.caption + " This object seems to be ")

@@ -44,6 +44,8 @@ STUFF_PHRASES: dict[int, str] = {
     15: "a bridge",
     16: "a tunnel",
     17: "poles",
+    19: "traffic lights",
+    20: "traffic signs",
     21: "trees",
     22: "grass",
 }

@@ -43,9 +43,11 @@ CLASS_NAMES: dict[int, str] = {
     33: "bicycle",
 }
 
-# Cityscapes' "thing" classes (those with instance ids) plus traffic lights and signs:
-# compact, countable objects whose distance a sentence can state.
-OBJECT_CLASSES: tuple[int, ...] = (19, 20, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33)
+# Cityscapes' "thing" classes (those with instance ids): countable objects standing on the
+# ground. Traffic lights and signs are left out on purpose: they hang above the ground, and
+# embodied depth (which extends the ground contact point up vertical objects) puts them far
+# too near (on KITTI drive 0023: 6 m where the LiDAR says 23 m).
+OBJECT_CLASSES: tuple[int, ...] = (24, 25, 26, 27, 28, 29, 30, 31, 32, 33)
 
 # Words a caption uses for a class; the plural is used for counts above one.
 _CAPTION_WORDS: dict[int, tuple[str, str]] = {
