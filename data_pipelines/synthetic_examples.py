@@ -188,6 +188,7 @@ def generate_arrays(
     start: int = 0,
     embodied: bool = False,
     text: bool = False,
+    num_workers: int = 1,
 ) -> dict[str, np.ndarray]:
     """Examples start .. start + num_examples − 1 stacked into arrays (no TFDS, no files).
 
@@ -195,6 +196,8 @@ def generate_arrays(
       num_examples: >= 1.
       split, seed, config, embodied, text: as in `generate_example`.
       start: index of the first example.
+      num_workers: processes rendering in parallel (each example depends only on its index,
+        so the arrays are identical for any number of workers).
 
     Returns:
       key -> [N, ...] array for the dense keys (and embodied_depth, caption, depth_text when
@@ -202,21 +205,43 @@ def generate_arrays(
     """
     if num_examples < 1:
         raise ValueError(f"num_examples must be >= 1, got {num_examples}")
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    options = {"split": split, "seed": seed, "config": config, "embodied": embodied, "text": text}
+    if num_workers == 1 or num_examples < 2 * num_workers:
+        return _generate_chunk(start, num_examples, options)
+    import concurrent.futures
+    import multiprocessing
+
+    # A few chunks per worker balance scenes of unequal cost; "spawn" is safe after JAX has
+    # started threads in this process (fork is not).
+    chunks = min(num_examples, num_workers * 4)
+    bounds = np.linspace(0, num_examples, chunks + 1).astype(int)
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(num_workers, mp_context=context) as pool:
+        futures = [
+            pool.submit(_generate_chunk, start + lo, hi - lo, options)
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+            if hi > lo
+        ]
+        parts = [future.result() for future in futures]
+    return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+
+def _generate_chunk(start: int, count: int, options: dict) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {}
-    for offset in range(num_examples):
-        example = generate_example(
-            start + offset, split=split, seed=seed, config=config, embodied=embodied, text=text
-        )
+    for offset in range(count):
+        example = generate_example(start + offset, **options)
         keys = [k for k in (*DENSE_KEYS, "embodied_depth") if k in example]
         if not arrays:
             for key in keys:
                 value = np.asarray(example[key])
-                arrays[key] = np.empty((num_examples, *value.shape), value.dtype)
+                arrays[key] = np.empty((count, *value.shape), value.dtype)
         for key in keys:
             arrays[key][offset] = example[key]
         for key in ("caption", "depth_text"):
             if key in example:
-                arrays.setdefault(key, np.empty(num_examples, object))[offset] = example[key]
+                arrays.setdefault(key, np.empty(count, object))[offset] = example[key]
     for key in ("caption", "depth_text"):
         if key in arrays:
             arrays[key] = arrays[key].astype(str)

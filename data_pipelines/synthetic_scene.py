@@ -244,6 +244,11 @@ def _uniform_from_ranges(rng: np.random.Generator, ranges) -> float:
     return float(rng.uniform(low, high))
 
 
+# No primitive may stand within this distance (metres) of the camera's ground point: the
+# camera would sit inside or on top of it.
+_CAMERA_CLEARANCE = 1.0
+
+
 class _Placer:
     """Turns road coordinates (lateral s, along a) into road-frame primitives."""
 
@@ -259,6 +264,16 @@ class _Placer:
         g = self.ground
         return -g.slope_grade * (z - g.slope_start) if z > g.slope_start else 0.0
 
+    @staticmethod
+    def _covers_camera(shape, centre, half, yaw, margin=_CAMERA_CLEARANCE) -> bool:
+        """Whether the footprint (grown by `margin`) contains the camera's ground point."""
+        dx, dz = -centre[0], -centre[2]
+        if shape == "cylinder":
+            return math.hypot(dx, dz) < half[0] + margin
+        local_x = dx * math.cos(yaw) - dz * math.sin(yaw)
+        local_z = dx * math.sin(yaw) + dz * math.cos(yaw)
+        return abs(local_x) < half[0] + margin and abs(local_z) < half[2] + margin
+
     def add(self, shape, label, s, a, size, color, *, lift=0.0, yaw_jitter=0.0):
         """Adds a primitive standing on the ground at (s, a); size = (width, height, length)."""
         x = s * self.cos + a * self.sin
@@ -267,11 +282,13 @@ class _Placer:
         base_y = self.ground_y(s, a) - lift
         centre = np.array([x, base_y - height / 2.0, z])
         half = np.array([width / 2.0, height / 2.0, length / 2.0])
+        yaw = self.yaw + yaw_jitter if shape == "box" else 0.0
+        if self._covers_camera(shape, centre, half, yaw):
+            return None
         instance = 0
         if label in THING_LABELS:
             instance = label * 1000 + self.counters.get(label, 0)
             self.counters[label] = self.counters.get(label, 0) + 1
-        yaw = self.yaw + yaw_jitter if shape == "box" else 0.0
         primitive = Primitive(shape, label, instance, centre, half, yaw, np.asarray(color, float))
         self.primitives.append(primitive)
         return primitive

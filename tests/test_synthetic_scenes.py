@@ -240,3 +240,20 @@ def test_in_memory_arrays_match_the_examples():
     np.testing.assert_array_equal(lazy[3]["labels"], single["labels"])
     with pytest.raises(IndexError):
         lazy[4]
+
+
+def test_no_primitive_stands_on_the_camera():
+    config = SceneConfig(image_size=(16, 48))
+    for index in range(150):
+        scene, _ = _scene(index, config)
+        for primitive in scene.primitives:
+            offset = -primitive.centre[[0, 2]]
+            if primitive.shape == "cylinder":
+                assert np.hypot(*offset) >= primitive.half_size[0] + 0.99
+            else:
+                c, s = math.cos(primitive.yaw), math.sin(primitive.yaw)
+                local = (offset[0] * c - offset[1] * s, offset[0] * s + offset[1] * c)
+                assert (
+                    abs(local[0]) >= primitive.half_size[0] + 0.99
+                    or abs(local[1]) >= primitive.half_size[2] + 0.99
+                )
