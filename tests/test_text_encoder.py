@@ -144,6 +144,15 @@ def test_openai_import_matches_numpy_reference(tmp_path):
     )
 
 
+def test_openai_safetensors_with_module_prefix(tmp_path):
+    sd = openai_state_dict()
+    save_file({f"module.{k}": v for k, v in sd.items()}, str(tmp_path / "clip.safetensors"))
+    encoder = load_text_encoder(tmp_path / "clip.safetensors")
+    tokens = random_tokens()
+    got = np.asarray(encoder(jnp.asarray(tokens), normalize=False))
+    np.testing.assert_allclose(got, numpy_clip_text(sd, tokens), atol=2e-5, rtol=1e-5)
+
+
 def test_huggingface_safetensors_import_gives_the_same_encoder(tmp_path):
     sd = openai_state_dict()
     save_file(hf_state_dict(sd), str(tmp_path / "model.safetensors"))

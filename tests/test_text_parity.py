@@ -85,3 +85,22 @@ def test_text_encoder_matches_transformers(
     normalized = np.asarray(encoder(tokens.astype(np.int32)))
     reference = expected / np.linalg.norm(expected, axis=-1, keepdims=True)
     assert np.abs(normalized - reference).max() <= 1e-5
+
+
+def test_converted_torch_checkpoint_loads(torch_and_transformers, tmp_path):
+    torch, _ = torch_and_transformers
+    from test_text_encoder import numpy_clip_text, openai_state_dict, random_tokens
+
+    from ed_jax.text.convert_checkpoint import convert
+
+    state = openai_state_dict()
+    # A DataParallel-style pickled state dict, as open_clip training writes them.
+    torch.save(
+        {"state_dict": {f"module.{k}": torch.from_numpy(v) for k, v in state.items()}},
+        tmp_path / "clip.pt",
+    )
+    assert convert(tmp_path / "clip.pt", tmp_path / "clip.safetensors") == len(state) - 1
+    encoder = load_text_encoder(tmp_path / "clip.safetensors")
+    tokens = random_tokens()
+    got = np.asarray(encoder(tokens, normalize=False))
+    np.testing.assert_allclose(got, numpy_clip_text(state, tokens), atol=2e-5, rtol=1e-5)
