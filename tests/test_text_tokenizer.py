@@ -38,6 +38,13 @@ def test_reproduces_every_reference_vector(clip_tokenizer, reference):
         assert clip_tokenizer.decode(vector["bpe_ids"]) == vector["decoded"], vector["text"]
 
 
+def test_decode_keeps_token_zero_and_drops_context_padding(clip_tokenizer):
+    assert clip_tokenizer.encode("!~") == [0, 349]  # "!" (not word-final) is token 0
+    assert clip_tokenizer.decode([0, 349]) == "!~ "
+    context = clip_tokenizer.encode_batch(["wow!"])[0]
+    assert clip_tokenizer.decode(context) == clip_tokenizer.decode(clip_tokenizer.encode("wow!"))
+
+
 def test_overlong_text_keeps_76_tokens_then_end_of_text(clip_tokenizer, reference):
     long = max(reference["vectors"], key=lambda v: len(v["bpe_ids"]))
     assert len(long["bpe_ids"]) > 75

@@ -261,8 +261,16 @@ class ClipTokenizer:
         return out
 
     def decode(self, ids: Sequence[int]) -> str:
-        """Text of BPE ids as OpenAI decodes it (each end of word becomes a space)."""
-        ids = [int(i) for i in ids if int(i) not in (self.sot_id, self.eot_id, self.pad_id)]
+        """Text of BPE ids, or of a context row, as OpenAI decodes it (end of word -> space).
+
+        A leading start-of-text is dropped and a context is cut at its end-of-text (so its
+        padding goes too); id 0 elsewhere is a real token ("!" in CLIP's vocabulary).
+        """
+        ids = [int(i) for i in ids]
+        if ids and ids[0] == self.sot_id:
+            ids = ids[1:]
+        if self.eot_id in ids:
+            ids = ids[: ids.index(self.eot_id)]
         return self.backend.decode(ids, skip_special_tokens=False).replace(END_OF_WORD, " ")
 
     @classmethod
