@@ -122,6 +122,10 @@ def test_connected_components_without_instances():
     # The minimum size drops small objects.
     _, small = segment_objects(labels, instances, min_pixels=70)
     assert sorted(r.class_name for r in small) == ["car", "car", "car", "truck"]
+    _, large = segment_objects(labels, instances, min_pixels=1, min_fraction=0.02)  # >= 93 px
+    assert [r.class_name for r in large] == ["truck"]
+    with pytest.raises(ValueError, match="min_fraction"):
+        segment_objects(labels, min_fraction=1.5)
     # Objects without any valid depth have no distance and are left out.
     depth[20:30, 80:86] = 0.0
     assert PERSON not in [

@@ -90,7 +90,8 @@ class SceneCaptioner:
 
     Args:
         object_classes: countable classes (counted per instance or component).
-        min_pixels: minimum object size in pixels.
+        min_pixels, min_fraction: minimum object size, in pixels and as a fraction of the
+            image (see `segment_objects`).
         min_stuff_fraction: background classes covering less of the image are not mentioned.
         max_object_phrases: at most this many object phrases ("three cars on the left"),
             most numerous classes first.
@@ -103,7 +104,8 @@ class SceneCaptioner:
         self,
         *,
         object_classes: Sequence[int] = OBJECT_CLASSES,
-        min_pixels: int = 50,
+        min_pixels: int = 16,
+        min_fraction: float = 5e-4,
         min_stuff_fraction: float = 0.02,
         max_object_phrases: int = 3,
         max_stuff_phrases: int = 2,
@@ -117,6 +119,7 @@ class SceneCaptioner:
             )
         self.object_classes = tuple(object_classes)
         self.min_pixels = int(min_pixels)
+        self.min_fraction = float(min_fraction)
         self.min_stuff_fraction = float(min_stuff_fraction)
         self.max_object_phrases = int(max_object_phrases)
         self.max_stuff_phrases = int(max_stuff_phrases)
@@ -124,7 +127,11 @@ class SceneCaptioner:
     def segment(self, labels, instances=None):
         """`segment_objects` with this captioner's object classes and minimum size."""
         return segment_objects(
-            labels, instances, object_classes=self.object_classes, min_pixels=self.min_pixels
+            labels,
+            instances,
+            object_classes=self.object_classes,
+            min_pixels=self.min_pixels,
+            min_fraction=self.min_fraction,
         )
 
     def _object_phrases(self, labels, regions) -> list[str]:

@@ -91,7 +91,8 @@ def describe_objects(
     instances=None,
     *,
     object_classes: Sequence[int] = OBJECT_CLASSES,
-    min_pixels: int = 50,
+    min_pixels: int = 16,
+    min_fraction: float = 5e-4,
     statistic: str = "median",
     max_depth: float | None = None,
     segmentation: tuple[np.ndarray, Sequence[ObjectRegion]] | None = None,
@@ -105,12 +106,13 @@ def describe_objects(
         instances: optional [H, W] instance ids (0 = none); without them objects are
             connected components per object class.
         object_classes: label ids that count as objects.
-        min_pixels: minimum object size in pixels.
+        min_pixels, min_fraction: minimum object size, in pixels and as a fraction of
+            the image (see `segment_objects`).
         statistic: "median" (robust to boundary pixels that hit the background) or "mean".
         max_depth: optional cap on d_i in metres (e.g. the model's max depth).
         segmentation: `segment_objects(labels, instances, ...)` when already computed
             (the captioner uses the same objects); then `instances`, `object_classes`
-            and `min_pixels` are not used.
+            and the minimum sizes are not used.
 
     Returns:
         One `ObjectDepth` per object with at least one valid depth pixel, sorted by
@@ -131,7 +133,11 @@ def describe_objects(
 
     if segmentation is None:
         segmentation = segment_objects(
-            labels, instances, object_classes=object_classes, min_pixels=min_pixels
+            labels,
+            instances,
+            object_classes=object_classes,
+            min_pixels=min_pixels,
+            min_fraction=min_fraction,
         )
     region_map, regions = segmentation
     if np.shape(region_map) != labels.shape:

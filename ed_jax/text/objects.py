@@ -8,6 +8,7 @@ objects.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import cv2
@@ -72,7 +73,8 @@ def segment_objects(
     instances=None,
     *,
     object_classes: Sequence[int] = OBJECT_CLASSES,
-    min_pixels: int = 50,
+    min_pixels: int = 16,
+    min_fraction: float = 5e-4,
     connectivity: int = 8,
 ) -> tuple[np.ndarray, list[ObjectRegion]]:
     """Splits a segmentation into objects.
@@ -81,13 +83,17 @@ def segment_objects(
     object class is one object. Object-class pixels without an instance id (0),
     and all of them when `instances` is None, are split into connected components
     per class (`cv2.connectedComponentsWithStats`). Objects smaller than
-    `min_pixels` are dropped (segmentation speckle says nothing reliable).
+    max(`min_pixels`, `min_fraction` of the image) are dropped: segmentation speckle says
+    nothing reliable, and as depth sentences go nearest first, a near speck would take
+    the place of a real object in CLIP's 77 tokens.
 
     Args:
         labels: [H, W] Cityscapes label ids.
         instances: optional [H, W] integer instance ids, 0 = no instance.
         object_classes: label ids that count as objects.
         min_pixels: minimum object size in pixels (>= 1).
+        min_fraction: minimum object size as a fraction of the image (the default,
+            0.05 %, is 233 pixels at KITTI's 1242 x 375; a person 40 m away covers ~300).
         connectivity: 4 or 8, for connected components.
 
     Returns:
@@ -100,6 +106,9 @@ def segment_objects(
         instances = _check_map("instances", instances, labels.shape)
     if int(min_pixels) < 1:
         raise ValueError(f"min_pixels must be >= 1, got {min_pixels!r}")
+    if not 0.0 <= min_fraction < 1.0:
+        raise ValueError(f"min_fraction must be in [0, 1), got {min_fraction!r}")
+    min_pixels = max(int(min_pixels), math.ceil(min_fraction * labels.size))
     if connectivity not in (4, 8):
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     object_classes = tuple(int(c) for c in object_classes)
