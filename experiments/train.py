@@ -1,0 +1,290 @@
+"""Train one configuration: ``python -m experiments.train --config NAME --workdir DIR [--set k=v]``.
+
+The work directory receives ``config.json``, ``metrics.jsonl``, TensorBoard event files
+(``tensorboard/``), orbax checkpoints (``checkpoints/``), the final evaluation
+(``final_metrics.json``) and figures (``figures/``). Rerunning the same command on a
+directory that holds a checkpoint resumes exactly where it stopped.
+
+Multi-host: pass ``--set distributed=true`` on every host (see ``ed_jax.train.sharding``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+
+from experiments.configs import ExperimentConfig, get_config, parse_assignments, to_dict
+
+EVAL_SPLITS = ("test", "test_shifted")
+
+
+def enable_compilation_cache(cache_dir: pathlib.Path | None = None) -> None:
+    """Persistent XLA cache so reruns (resume, evaluate, sweeps) skip recompiling."""
+    from ed_jax.train.data_sources import default_cache_dir
+
+    path = cache_dir or default_cache_dir() / "xla"
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def load_split(config: ExperimentConfig, split: str, featurizer) -> dict:
+    """Arrays of ``split`` (with text features when the model uses text)."""
+    from ed_jax.train import data_sources
+
+    if config.data.dataset != "synthetic_roads":
+        raise ValueError(
+            f"experiments.train reads dataset 'synthetic_roads' in memory; {config.data.dataset!r}"
+            " needs the TFDS input pipeline (data_pipelines.make_input_pipeline)"
+        )
+    n = config.data.num_train if split == "train" else config.data.num_eval
+    arrays = data_sources.synthetic_split(
+        split,
+        n,
+        image_size=config.model.image_size,
+        seed=config.data.seed,
+        cache_dir=config.data.cache_dir or None,
+    )
+    return data_sources.add_text_features(
+        arrays,
+        split=split,
+        featurizer=featurizer,
+        use_caption=config.model.use_td,
+        use_depth=config.model.use_dd,
+        cache_dir=config.data.cache_dir or None,
+    )
+
+
+def make_featurizer(config: ExperimentConfig):
+    """The frozen text encoder (None for models without text)."""
+    from ed_jax.train.data_sources import TextFeaturizer
+
+    return TextFeaturizer(config.text, seed=config.seed) if config.model.uses_text else None
+
+
+class Run:
+    """Model, state and step functions of one configuration (shared by train and evaluate)."""
+
+    def __init__(self, config: ExperimentConfig):
+        from ed_jax.train import schedules, sharding, steps, train_state
+        from ed_jax.train.model_init import init_model
+
+        self.config = config
+        n_devices = config.num_devices or jax.device_count()
+        if config.batch_size % n_devices:
+            raise ValueError(
+                f"batch_size {config.batch_size} must be divisible by the {n_devices} devices"
+            )
+        self.mesh = sharding.make_data_mesh(n_devices) if n_devices > 1 else None
+        model = init_model(config.model, config.seed)
+        self.optimizer = train_state.make_optimizer(config.optimizer)
+        self.graphdef, self.state = train_state.create_train_state(
+            model, self.optimizer, jax.random.key(config.seed)
+        )
+        lr = functools.partial(
+            schedules.polynomial_lr,
+            init_lr=config.optimizer.learning_rate,
+            end_lr=config.optimizer.end_learning_rate,
+            total_steps=config.total_steps,
+            power=config.optimizer.power,
+        )
+        self.steps = steps.make_train_steps(
+            self.graphdef,
+            self.optimizer,
+            loss_config=config.loss,
+            learning_rate=lr,
+            max_grad_norm=config.optimizer.max_grad_norm,
+            mesh=self.mesh,
+        )
+
+    def checkpointer(self, workdir: pathlib.Path):
+        from ed_jax.train.checkpoints import Checkpointer
+
+        return Checkpointer(
+            workdir / "checkpoints", save_interval_steps=self.config.checkpoint_every
+        )
+
+
+def evaluate_arrays(run: Run, state, arrays: dict) -> tuple[dict, np.ndarray]:
+    """(metrics dict with protocol and count, predictions [N, H, W])."""
+    from ed_jax.eval import protocols
+    from ed_jax.eval.inference import Predictor
+
+    protocol = protocols.get_protocol(run.config.data.eval_protocol)
+    predictor = Predictor(run.graphdef, batch_size=min(8, len(arrays["image"])))
+    preds = predictor.image_depth(state, arrays)
+    averager = protocols.evaluate_batch(protocol, preds, arrays["depth"])
+    result = {
+        "protocol": protocol.describe(),
+        "num_images": averager.count,
+        "metrics": averager.result(),
+    }
+    return result, preds
+
+
+def write_figure(run: Run, state, arrays: dict, preds: np.ndarray, path: pathlib.Path, title: str):
+    from ed_jax.eval.figures import save_result_figure
+    from ed_jax.eval.inference import Predictor, has_text
+
+    k = min(run.config.figure_examples, len(arrays["image"]))
+    sub = {key: value[:k] for key, value in arrays.items()}
+    predictor = Predictor(run.graphdef, batch_size=k)
+    key = jax.random.key(run.config.seed + 1)
+    text_depth = None
+    if has_text(state):
+        text_depth = predictor.text_depth(state, sub["text_feature"], key)
+    _, std = predictor.uncertainty(state, sub, key, run.config.uncertainty_samples)
+    return save_result_figure(
+        path,
+        images=sub["image"],
+        predictions=preds[:k],
+        ground_truth=sub["depth"],
+        embodied_depth=sub["embodied_depth"] if run.config.model.use_esd else None,
+        text_depth=text_depth,
+        uncertainty=std,
+        max_depth=run.config.model.max_depth,
+        title=title,
+    )
+
+
+def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
+    path = workdir / "config.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old != config_dict and (workdir / "checkpoints").exists():
+            changed = sorted(
+                k for k in set(old) | set(config_dict) if old.get(k) != config_dict.get(k)
+            )
+            raise ValueError(
+                f"workdir {str(workdir)!r} holds a run with another configuration (differs in "
+                f"{changed}); use a new --workdir or delete it"
+            )
+    path.write_text(json.dumps(config_dict, indent=2) + "\n")
+
+
+def run_experiment(
+    config: ExperimentConfig,
+    workdir,
+    *,
+    eval_splits=EVAL_SPLITS,
+    progress: bool = True,
+    figures: bool = True,
+    log=print,
+) -> dict:
+    """Trains (or resumes) ``config`` in ``workdir``, then evaluates and draws figures.
+
+    Returns:
+      {"config": ..., "train": loop summary, "<split>": metrics result per split,
+      "figures": [paths], "seconds": wall time}.
+    """
+    from ed_jax.train import sharding
+    from ed_jax.train.batches import ArrayBatchIterator
+    from ed_jax.train.loop import train_loop
+    from ed_jax.train.step_choice import StepChooser
+
+    began = time.perf_counter()
+    workdir = pathlib.Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    config_dict = to_dict(config)
+    _check_config_file(workdir, config_dict)
+    if config.distributed:
+        sharding.initialize_distributed()
+    enable_compilation_cache()
+
+    featurizer = make_featurizer(config)
+    t = time.perf_counter()
+    train = load_split(config, "train", featurizer)
+    log(f"data: {len(train['image'])} training examples ready in {time.perf_counter() - t:.1f} s")
+    keys = ["image", "depth", "embodied_depth"] + (["text_feature"] if featurizer else [])
+    batches = ArrayBatchIterator({k: train[k] for k in keys}, config.batch_size, seed=config.seed)
+    run = Run(config)
+    checkpointer = run.checkpointer(workdir)
+    try:
+        state, summary = train_loop(
+            state=run.state,
+            steps=run.steps,
+            batches=batches,
+            chooser=StepChooser(config.seed, config.effective_p_text),
+            checkpointer=checkpointer,
+            total_steps=config.total_steps,
+            config=config_dict,
+            workdir=workdir,
+            mesh=run.mesh,
+            log_every=config.log_every,
+            progress=progress,
+        )
+    finally:
+        checkpointer.close()
+    out = {"config": config_dict, "train": summary, "figures": []}
+    for split in eval_splits:
+        arrays = load_split(config, split, featurizer)
+        result, preds = evaluate_arrays(run, state, arrays)
+        result["split"] = split
+        result["step"] = int(jax.device_get(state.step))
+        out[split] = result
+        with (workdir / "metrics.jsonl").open("a") as f:
+            row = {
+                "step": result["step"],
+                **{f"{split}/{k}": v for k, v in result["metrics"].items()},
+            }
+            f.write(json.dumps(row) + "\n")
+        if figures:
+            path = write_figure(
+                run,
+                state,
+                arrays,
+                preds,
+                workdir / "figures" / f"{split}.png",
+                title=f"{config.name} — {split} (step {result['step']})",
+            )
+            out["figures"].append(str(path))
+    out["seconds"] = time.perf_counter() - began
+    (workdir / "final_metrics.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out
+
+
+def format_metrics_table(rows: list[tuple[str, dict]]) -> str:
+    """Markdown table of (label, metrics) rows in the order of published tables."""
+    from ed_jax.eval.metrics import METRIC_NAMES
+
+    head = "| run | " + " | ".join(METRIC_NAMES) + " |"
+    sep = "|---|" + "---|" * len(METRIC_NAMES)
+    lines = [head, sep]
+    for label, metrics in rows:
+        lines.append(f"| {label} | " + " | ".join(f"{metrics[m]:.4f}" for m in METRIC_NAMES) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="preset: tiny, small or paper")
+    parser.add_argument("--workdir", required=True, help="run directory (resumed if it exists)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="dotted override, e.g. --set model.latent_dim=64 (JSON values)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    args = parser.parse_args(argv)
+    try:
+        config = get_config(args.config, parse_assignments(args.set))
+    except ValueError as e:
+        parser.error(str(e))
+    out = run_experiment(config, args.workdir, progress=not args.no_progress)
+    rows = [(split, out[split]["metrics"]) for split in EVAL_SPLITS if split in out]
+    print(format_metrics_table(rows))
+    for path in out["figures"]:
+        print(f"figure: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
