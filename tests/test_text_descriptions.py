@@ -123,7 +123,8 @@ def test_connected_components_without_instances():
     _, small = segment_objects(labels, instances, min_pixels=70)
     assert sorted(r.class_name for r in small) == ["car", "car", "car", "truck"]
     _, large = segment_objects(labels, instances, min_pixels=1, min_fraction=0.02)  # >= 93 px
-    assert [r.class_name for r in large] == ["truck"]
+    # Only the truck (312 px) and car 1, grown to 96 px above, reach 93 px.
+    assert [(r.class_name, r.pixel_count) for r in large] == [("car", 96), ("truck", 312)]
     with pytest.raises(ValueError, match="min_fraction"):
         segment_objects(labels, min_fraction=1.5)
     # Objects without any valid depth have no distance and are left out.
