@@ -67,7 +67,9 @@ def _camera_rays(K_bytes: bytes, height: int, width: int) -> np.ndarray:
     K = np.frombuffer(K_bytes, np.float64).reshape(3, 3)
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     pixels = np.stack([u, v, np.ones_like(u)], -1)
-    return pixels @ np.linalg.inv(K).T
+    rays = pixels @ np.linalg.inv(K).T
+    rays[..., 2] = 1.0  # exactly, so that a ray's parameter t is its z-depth
+    return rays
 
 
 @functools.lru_cache(maxsize=16)
@@ -92,6 +94,19 @@ def _lidar_pixels(K_bytes: bytes, height: int, width: int, beams: int) -> tuple:
     # |K⁻¹[u, v, 1]|: converts z-depth to range for the range limit.
     ray_length = np.sqrt(((cols - cx) / fx) ** 2 + ((rows - cy) / fy) ** 2 + 1.0)
     return rows, cols, ray_length
+
+
+def _rotate_rays(camera_rays: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """[H, W, 3] road-frame directions Rᵀ r of camera rays r = (x, y, 1).
+
+    Written per component: `rays @ rotation` on an [N, 3] × [3, 3] product took 0.34 s at
+    375 × 1242 here (a BLAS path that is poor for a 3-wide inner dimension), this 10 ms.
+    """
+    x, y = camera_rays[..., 0], camera_rays[..., 1]
+    out = np.empty(camera_rays.shape)
+    for j in range(3):
+        out[..., j] = x * rotation[0, j] + y * rotation[1, j] + rotation[2, j]
+    return out
 
 
 def primitive_table(scene: Scene) -> np.ndarray:
@@ -218,8 +233,7 @@ def render_scene(
     height, width = scene.image_size
     K_bytes = np.ascontiguousarray(scene.K, np.float64).tobytes()
     camera_rays = _camera_rays(K_bytes, height, width)
-    # Road-frame directions R^T r (a 2-D matmul runs on BLAS, a batched one does not).
-    directions = (camera_rays.reshape(-1, 3) @ scene.rotation).reshape(height, width, 3)
+    directions = _rotate_rays(camera_rays, scene.rotation)
     origin = scene.camera_position
     table = primitive_table(scene)
     primitives = scene.primitives
