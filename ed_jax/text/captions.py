@@ -60,7 +60,7 @@ class Captioner(Protocol):
 
 
 def count_phrase(count: int, word_singular: str, word_plural: str) -> str:
-    """ "a car", "three cars", "13 cars"."""
+    """Counted noun phrase: "a car", "three cars", "13 cars"."""
     if count == 1:
         article = "an" if word_singular[0] in "aeiou" else "a"
         return f"{article} {word_singular}"
@@ -69,14 +69,14 @@ def count_phrase(count: int, word_singular: str, word_plural: str) -> str:
 
 
 def join_phrases(phrases: Sequence[str]) -> str:
-    """ "a, b and c"."""
+    """Joins phrases as "a, b and c"."""
     if len(phrases) <= 1:
         return "".join(phrases)
     return ", ".join(phrases[:-1]) + " and " + phrases[-1]
 
 
 def horizontal_position(u: float, width: int) -> str:
-    """ "on the left" / "ahead" / "on the right" for column u of an image `width` wide."""
+    """Where column u lies in an image `width` wide: "on the left", "ahead" or "on the right"."""
     third = width / 3.0
     if u < third:
         return "on the left"

@@ -218,7 +218,7 @@ def _finish(out: dict, keys: _Keys):
 
 
 def checkpoint_layout(tensors: dict[str, np.ndarray]) -> str:
-    """ "openai" or "huggingface", from the key names."""
+    """Layout of a checkpoint from its key names: "openai" or "huggingface"."""
     if "token_embedding.weight" in tensors or any(_OPENAI_BLOCK.match(k) for k in tensors):
         return "openai"
     if any(key.startswith("text_model.") for key in tensors):
