@@ -1,0 +1,101 @@
+"""Configs: presets, safe dotted overrides, JSON round trip, named sweeps, table writers."""
+
+import json
+
+import pytest
+
+from experiments import ablation, configs, demo, sweep
+from experiments.configs import overrides
+
+
+def test_presets_build_and_differ():
+    tiny, small, paper = (configs.get_config(n) for n in ("tiny", "small", "paper"))
+    assert tiny.model.image_size == (32, 64) and small.model.image_size == (96, 320)
+    assert paper.model.image_size == (352, 1216) and paper.text.preset == "rn50"
+    assert (paper.optimizer.learning_rate, paper.optimizer.end_learning_rate) == (3e-5, 1e-5)
+    assert paper.optimizer.max_grad_norm == 1.0 and paper.loss.variance_focus == 0.85
+    assert paper.data.eval_protocol == "kitti_eigen_garg_full"
+    with pytest.raises(ValueError, match="config must be one of"):
+        configs.get_config("huge")
+
+
+def test_dotted_overrides_are_parsed_and_type_checked_without_eval():
+    parsed = overrides.parse_assignments(
+        ["model.latent_dim=32", "p_text=0.01", "model.image_size=[64, 192]", "name=__import__"]
+    )
+    assert parsed == {
+        "model.latent_dim": 32,
+        "p_text": 0.01,
+        "model.image_size": [64, 192],
+        "name": "__import__",  # stays a plain string
+    }
+    config = configs.get_config("small", parsed)
+    assert config.model.latent_dim == 32 and config.p_text == 0.01
+    assert config.model.image_size == (64, 192) and config.name == "__import__"
+    # ints are accepted for floats, not the reverse; bools are not ints.
+    assert (
+        configs.get_config("small", {"optimizer.learning_rate": 1}).optimizer.learning_rate == 1.0
+    )
+    with pytest.raises(ValueError, match="batch_size must be int"):
+        configs.get_config("small", {"batch_size": 2.5})
+    with pytest.raises(ValueError, match="use_td must be bool"):
+        configs.get_config("small", {"model.use_td": 1})
+    with pytest.raises(ValueError, match="unknown config field 'latnt_dim'"):
+        configs.get_config("small", {"model.latnt_dim": 3})
+    with pytest.raises(ValueError, match="key=value"):
+        overrides.parse_assignments(["p_text"])
+    # The dataclasses' own validation still runs.
+    with pytest.raises(ValueError, match="p_text"):
+        configs.get_config("small", {"p_text": 2.0})
+
+
+def test_config_json_round_trip():
+    config = configs.get_config("small", {"model.use_dd": False, "loss.silog_form": "paper"})
+    data = json.loads(json.dumps(configs.to_dict(config)))
+    assert configs.config_from_dict(data) == config
+
+
+def test_sweeps_take_the_product_of_named_generators():
+    points = configs.sweep_points(["ablation", "p_text"])
+    assert len(points) == 5 * 3
+    assert points[0] == {
+        "model.use_esd": False,
+        "model.use_eff": False,
+        "model.use_td": False,
+        "model.use_dd": False,
+        "p_text": 0.01,
+    }
+    assert all(configs.get_config("tiny", p) for p in points)
+    with pytest.raises(ValueError, match="sweep must be one of"):
+        configs.sweep_points(["nope"])
+    assert sweep.point_name(3, {"optimizer.learning_rate": 0.001}) == "003_learning_rate-0.001"
+
+
+def test_ablation_rows_set_the_table6_switches_and_models_without_text_skip_text_steps():
+    row1 = ablation.ablation_config("small", 1)
+    row5 = ablation.ablation_config("small", 5, {"seed": 4})
+    assert not (row1.model.use_esd or row1.model.use_td) and row1.effective_p_text == 0.0
+    assert row5.model.use_dd and row5.seed == 4 and row5.effective_p_text == 0.5
+    assert row1.total_steps == row5.total_steps and row1.data == row5.data
+
+
+def test_tables_list_every_metric():
+    metrics = dict.fromkeys(configs_metric_names(), 0.5)
+    rows = [
+        {
+            "row": r,
+            "flags": dict.fromkeys(["ESD", "EFF", "TD", "DD"], r == 5),
+            "test": metrics,
+            "test_shifted": metrics,
+        }
+        for r in (1, 5)
+    ]
+    table = ablation.markdown_table(rows, "test")
+    assert table.count("\n") == 3 and "| 5 | ✓ | ✓ | ✓ | ✓ |" in table
+    assert "abs_rel" in demo.summary_table(rows)
+
+
+def configs_metric_names():
+    from ed_jax.eval.metrics import METRIC_NAMES
+
+    return METRIC_NAMES
