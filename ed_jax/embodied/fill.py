@@ -15,6 +15,8 @@ unchanged.
 
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numba
 import numpy as np
@@ -62,29 +64,46 @@ def fill_telea(depth: np.ndarray, holes: np.ndarray, *, radius: float = 5.0) -> 
     return np.where(holes, filled / np.float32(_TELEA_SCALE), depth).astype(np.float32)
 
 
-@numba.njit(cache=True, nogil=True)
-def _push(value, weight):
-    """One pyramid level up over 2x2 blocks.
+@numba.njit(cache=True, nogil=True, inline="always")
+def _normalise(total_wv, total_w):
+    """Sums -> (weighted mean value, known fraction) in place; 4 children per block (at an
+    odd edge the missing children count as unknown, which keeps the loops branch-free)."""
+    for i in range(total_w.shape[0]):
+        for j in range(total_w.shape[1]):
+            w = total_w[i, j]
+            total_wv[i, j] = total_wv[i, j] / w if w > 0 else np.float32(0)
+            total_w[i, j] = w * np.float32(0.25)
 
-    Returns the block's weighted mean value and its known fraction (its mean weight; at an
-    odd edge the missing children count as unknown, which keeps the loops branch-free).
-    """
+
+@numba.njit(cache=True, nogil=True)
+def _push(value, weight, coarse_value, coarse_weight):
+    """One pyramid level up over 2x2 blocks, into ``coarse_value`` / ``coarse_weight``."""
+    coarse_value[:] = 0
+    coarse_weight[:] = 0
     rows, cols = value.shape
-    out_rows, out_cols = (rows + 1) // 2, (cols + 1) // 2
-    total_wv = np.zeros((out_rows, out_cols), np.float32)
-    total_w = np.zeros((out_rows, out_cols), np.float32)
     for r in range(rows):
         i = r // 2
         for c in range(cols):
             w = weight[r, c]
-            total_w[i, c // 2] += w
-            total_wv[i, c // 2] += w * value[r, c]
-    for i in range(out_rows):
-        for j in range(out_cols):
-            w = total_w[i, j]
-            total_wv[i, j] = total_wv[i, j] / w if w > 0 else np.float32(0)
-            total_w[i, j] = w * np.float32(0.25)
-    return total_wv, total_w
+            coarse_weight[i, c // 2] += w
+            coarse_value[i, c // 2] += w * value[r, c]
+    _normalise(coarse_value, coarse_weight)
+
+
+@numba.njit(cache=True, nogil=True)
+def _push_level0(depth, holes, coarse_value, coarse_weight):
+    """``_push`` of level 0, whose weight is 1 off the holes and 0 in them (no weight array
+    is built: one read of each input)."""
+    coarse_value[:] = 0
+    coarse_weight[:] = 0
+    rows, cols = depth.shape
+    for r in range(rows):
+        i = r // 2
+        for c in range(cols):
+            if not holes[r, c]:
+                coarse_weight[i, c // 2] += np.float32(1)
+                coarse_value[i, c // 2] += depth[r, c]
+    _normalise(coarse_value, coarse_weight)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -105,15 +124,13 @@ def _bilinear_taps(fine, coarse):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pull(coarse, value, weight, holes_only):
-    """One level down: keep ``value`` in proportion to the level's known fraction (a quarter
-    known counts as fully known), take the rest from the bilinearly upsampled coarser
-    estimate. With ``holes_only`` (level 0, binary weights) ``value`` is updated in place
-    at the zero-weight pixels only."""
+def _pull(coarse, value, weight, estimate):
+    """One level down into ``estimate``: keep ``value`` in proportion to the level's known
+    fraction (a quarter known counts as fully known), take the rest from the bilinearly
+    upsampled coarser estimate."""
     rows, cols = value.shape
     i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
     j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
-    estimate = value if holes_only else np.empty((rows, cols), np.float32)
     for r in range(rows):
         top = coarse[i0[r]]
         bottom = coarse[i1[r]]
@@ -121,42 +138,96 @@ def _pull(coarse, value, weight, holes_only):
         for c in range(cols):
             trust = min(weight[r, c] * 4, np.float32(1))
             if trust >= 1:
-                if not holes_only:
-                    estimate[r, c] = value[r, c]
+                estimate[r, c] = value[r, c]
                 continue
             a = top[j0[c]] + (top[j1[c]] - top[j0[c]]) * fx[c]
             b = bottom[j0[c]] + (bottom[j1[c]] - bottom[j0[c]]) * fx[c]
             up = a + (b - a) * wy
             estimate[r, c] = up + trust * (value[r, c] - up)
-    return estimate
 
 
-def fill_pyramid(depth: np.ndarray, holes: np.ndarray) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _pull_level0(coarse, depth, holes, out):
+    """Level 0: ``out`` = ``depth`` off the holes, the upsampled estimate in them."""
+    rows, cols = depth.shape
+    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
+    for r in range(rows):
+        top = coarse[i0[r]]
+        bottom = coarse[i1[r]]
+        wy = fy[r]
+        for c in range(cols):
+            if not holes[r, c]:
+                out[r, c] = depth[r, c]
+                continue
+            a = top[j0[c]] + (top[j1[c]] - top[j0[c]]) * fx[c]
+            b = bottom[j0[c]] + (bottom[j1[c]] - bottom[j0[c]]) * fx[c]
+            out[r, c] = a + (b - a) * wy
+
+
+# Pyramid buffers are reused per thread and image size: freshly allocated arrays cost a page
+# fault per 4 KiB on first write, which on a VM is more than the pyramid arithmetic itself.
+_WORKSPACE = threading.local()
+
+
+def _pyramid_workspace(rows: int, cols: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(value, weight, estimate) float32 buffers of every level above level 0."""
+    cache = getattr(_WORKSPACE, "levels", None)
+    if cache is None:
+        cache = _WORKSPACE.levels = {}
+    key = (rows, cols)
+    if key not in cache:
+        levels = []
+        while rows > 1 or cols > 1:
+            rows, cols = (rows + 1) // 2, (cols + 1) // 2
+            levels.append(tuple(np.zeros((rows, cols), np.float32) for _ in range(3)))
+        if len(cache) >= 4:  # a few image sizes per process at most; keeps memory bounded
+            cache.clear()
+        cache[key] = levels
+    return cache[key]
+
+
+def fill_pyramid(
+    depth: np.ndarray, holes: np.ndarray, *, out: np.ndarray | None = None
+) -> np.ndarray:
     """Push-pull pyramid fill of ``depth`` inside ``holes``.
 
     Args:
         depth: [H, W] float metres.
         holes: [H, W] bool, True where to fill.
+        out: optional float32 [H, W] C-contiguous array to write the result into.
 
     Returns:
-        [H, W] float32; equal to ``depth`` outside the holes. If nothing is known, the holes
-        are 0.
+        [H, W] float32 (``out`` if given); equal to ``depth`` outside the holes. If nothing is
+        known, the holes are 0.
     """
     depth, holes = _check(depth, holes)
+    if out is None:
+        out = np.empty(depth.shape, np.float32)
+    elif out.shape != depth.shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out must be C-contiguous float32 {depth.shape}, got {out.dtype} {out.shape}"
+        )
     if not holes.any() or holes.all():
-        return np.where(holes, np.float32(0), depth)
+        np.copyto(out, np.where(holes, np.float32(0), depth))
+        return out
     depth = np.ascontiguousarray(depth)
     holes = np.ascontiguousarray(holes)
+    workspace = _pyramid_workspace(*depth.shape)
     # Push: halve until every cell of the coarsest level holds some known depth.
-    weight = (~holes).astype(np.float32)
-    levels = [_push(depth, weight)]
-    while levels[-1][1].min() == 0 and levels[-1][1].size > 1:
-        levels.append(_push(*levels[-1]))
+    _push_level0(depth, holes, workspace[0][0], workspace[0][1])
+    top = 0
+    while workspace[top][1].min() == 0 and top + 1 < len(workspace):
+        _push(workspace[top][0], workspace[top][1], workspace[top + 1][0], workspace[top + 1][1])
+        top += 1
     # Pull: from the coarsest estimate back down to level 1, then fill level 0's holes.
-    estimate = levels[-1][0]
-    for value, level_weight in reversed(levels[:-1]):
-        estimate = _pull(estimate, value, level_weight, False)
-    return _pull(estimate, depth.copy(), weight, True)
+    estimate = workspace[top][0]
+    for level in range(top - 1, -1, -1):
+        value, weight, level_estimate = workspace[level]
+        _pull(estimate, value, weight, level_estimate)
+        estimate = level_estimate
+    _pull_level0(estimate, depth, holes, out)
+    return out
 
 
 def fill_holes(

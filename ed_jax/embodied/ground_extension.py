@@ -54,13 +54,13 @@ def _interpolate_run(r, start, stop, out):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _interpolate_runs(r, vertical, segment, out):
+def _interpolate_runs(r, lo, hi, vertical, segment, out):
     """Rule 2 on row ``r``: interpolation inside each same-segment run of upright pixels that
-    has a pixel without depth (runs without one are left alone, so rows cost little when
-    only a few pixels are missing)."""
+    has a pixel without depth in columns [lo, hi] (runs without one are left alone, so rows
+    cost little when only a few pixels are missing)."""
     cols = out.shape[1]
-    c = 0
-    while c < cols:
+    c = lo
+    while c <= hi:
         if not vertical[r, c] or out[r, c] > 0:
             c += 1
             continue
@@ -75,9 +75,35 @@ def _interpolate_runs(r, vertical, segment, out):
         c = stop
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def extend_row(r, vertical, segment, out):
+    """Rules 1-3 on row ``r`` (< H - 1), reading the finished row ``r + 1`` below it."""
+    cols = out.shape[1]
+    lo, hi = cols, -1  # columns of the upright pixels still without depth
+    for c in range(cols):
+        if vertical[r, c]:
+            below = out[r + 1, c]
+            if vertical[r + 1, c] and segment[r + 1, c] != segment[r, c]:
+                below = 0.0  # another object: only rule 3 may use it
+            out[r, c] = below
+            if below == 0:
+                lo = min(lo, c)
+                hi = c
+    if hi < 0:
+        return
+    _interpolate_runs(r, lo, hi, vertical, segment, out)
+    supported = False
+    for c in range(lo, hi + 1):
+        if vertical[r, c] and out[r, c] == 0 and vertical[r + 1, c] and out[r + 1, c] > 0:
+            out[r, c] = out[r + 1, c]
+            supported = True
+    if supported:
+        _interpolate_runs(r, lo, hi, vertical, segment, out)
+
+
 @numba.njit(cache=True, nogil=True)
 def extend_ground_kernel(vertical, segment, out):
-    """Applies rules 1-3 in place.
+    """Applies rules 1-3 in place, bottom row first.
 
     Args:
         vertical: bool [H, W] upright-object pixels.
@@ -85,27 +111,8 @@ def extend_ground_kernel(vertical, segment, out):
         out: float32 [H, W]: on entry the ground depth (0 off the ground and on every upright
             pixel), on exit also the depth of every upright pixel that inherits one.
     """
-    rows, cols = out.shape
-    for r in range(rows - 2, -1, -1):
-        missing = False
-        for c in range(cols):
-            if vertical[r, c]:
-                below = out[r + 1, c]
-                if vertical[r + 1, c] and segment[r + 1, c] != segment[r, c]:
-                    below = 0.0  # another object: only rule 3 may use it
-                out[r, c] = below
-                if below == 0:
-                    missing = True
-        if not missing:
-            continue
-        _interpolate_runs(r, vertical, segment, out)
-        supported = False
-        for c in range(cols):
-            if vertical[r, c] and out[r, c] == 0 and vertical[r + 1, c] and out[r + 1, c] > 0:
-                out[r, c] = out[r + 1, c]
-                supported = True
-        if supported:
-            _interpolate_runs(r, vertical, segment, out)
+    for r in range(out.shape[0] - 2, -1, -1):
+        extend_row(r, vertical, segment, out)
 
 
 def segments_from(labels: np.ndarray, instances: np.ndarray | None) -> np.ndarray:

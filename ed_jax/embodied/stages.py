@@ -21,10 +21,10 @@ import jax
 import numba
 import numpy as np
 
-from ed_jax.embodied.fill import FILL_METHODS, fill_holes
-from ed_jax.embodied.ground_extension import extend_ground_kernel, segments_from
+from ed_jax.embodied.fill import FILL_METHODS, fill_pyramid, fill_telea
+from ed_jax.embodied.ground_extension import extend_row, segments_from
 from ed_jax.embodied.label_sets import LabelGroups
-from ed_jax.geometry import plane_depth, validate_plane
+from ed_jax.geometry import plane_depth
 from ed_jax.geometry.validation import check_intrinsics
 
 STAGES = ("surface", "road", "ground", "extended_ground", "scene")
@@ -114,20 +114,30 @@ def _group_codes(groups: LabelGroups) -> np.ndarray:
     return table
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _split_row(r, labels, table, surface, codes, vertical, road, ground, extended):
+    """Row ``r``: group codes and the vertical mask; road and ground stages (0 off their
+    labels); ``extended`` initialised to the ground stage."""
+    for c in range(labels.shape[1]):
+        code = table[labels[r, c]]
+        codes[r, c] = code
+        vertical[r, c] = (code & VERTICAL_BIT) != 0
+        depth = surface[r, c]
+        road[r, c] = depth * np.float32(code & ROAD_BIT)
+        on_ground = depth * np.float32((code & GROUND_BIT) >> 1)
+        ground[r, c] = on_ground
+        extended[r, c] = on_ground
+
+
 @numba.njit(cache=True, nogil=True)
-def _split_by_labels(labels, table, surface, codes, road, ground, extended):
-    """One pass over a frame: group codes; road and ground stages (0 off their labels);
-    ``extended`` initialised to the ground stage."""
-    rows, cols = labels.shape
-    for r in range(rows):
-        for c in range(cols):
-            code = table[labels[r, c]]
-            codes[r, c] = code
-            depth = surface[r, c]
-            road[r, c] = depth * np.float32(code & ROAD_BIT)
-            on_ground = depth * np.float32((code & GROUND_BIT) >> 1)
-            ground[r, c] = on_ground
-            extended[r, c] = on_ground
+def _frame_stages(labels, table, surface, segment, codes, vertical, road, ground, extended):
+    """Road, ground and extended ground of one frame in a single bottom-up sweep: each row is
+    split by labels and then extended while it and the row below are still in cache."""
+    rows = labels.shape[0]
+    _split_row(rows - 1, labels, table, surface, codes, vertical, road, ground, extended)
+    for r in range(rows - 2, -1, -1):
+        _split_row(r, labels, table, surface, codes, vertical, road, ground, extended)
+        extend_row(r, vertical, segment, extended)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -142,6 +152,24 @@ def _compose_scene(filled, codes, max_depth, sky_depth, scene):
             if codes[r, c] & SKY_BIT or not depth > 0:
                 depth = sky_depth
             scene[r, c] = depth
+
+
+def _output_block(batch: int, height: int, width: int):
+    """Views into one fresh buffer: road, ground, extended, scene (float32 [B, H, W]), codes
+    (uint8 [B, H, W]) and per-frame scratch masks vertical, holes (bool [H, W]).
+
+    One allocation instead of seven: a KITTI frame's ~8 MiB buffer gets transparent huge
+    pages (NumPy advises them from 4 MiB), while seven fresh 0.5-2 MiB arrays cost a page
+    fault per 4 KiB on first write, which on this VM took longer than all stages together.
+    """
+    pixels = batch * height * width
+    frame = height * width
+    buffer = np.empty(17 * pixels + 2 * frame, np.uint8)
+    floats = buffer[: 16 * pixels].view(np.float32).reshape(4, batch, height, width)
+    codes = buffer[16 * pixels : 17 * pixels].reshape(batch, height, width)
+    vertical = buffer[17 * pixels : 17 * pixels + frame].view(bool).reshape(height, width)
+    holes = buffer[17 * pixels + frame :].view(bool).reshape(height, width)
+    return floats[0], floats[1], floats[2], floats[3], codes, vertical, holes
 
 
 def _batch_camera(K, plane_normal, plane_offset, batch: int):
@@ -160,12 +188,19 @@ def _batch_camera(K, plane_normal, plane_offset, batch: int):
         raise ValueError(f"plane_normal must have shape [3] or [{batch}, 3], got {normal.shape}")
     if offset.shape != (batch,):
         raise ValueError(f"plane_offset must be a scalar or [{batch}], got {offset.shape}")
-    for k in K:
-        check_intrinsics(k)
-    for n, h in zip(normal, offset, strict=True):
-        validate_plane(n, h)
-        if not h > 0:
-            raise ValueError(f"plane_offset (camera height) must be > 0, got {h}")
+    check_intrinsics(K)
+    # NumPy versions of geometry.validate_plane's checks: its eager jnp ops cost ~0.3 ms a
+    # frame, a tenth of the whole pipeline.
+    if not (np.isfinite(normal).all() and np.isfinite(offset).all()):
+        raise ValueError(
+            f"plane must be finite, got normal {normal.tolist()}, offset {offset.tolist()}"
+        )
+    norms = np.linalg.norm(normal, axis=-1)
+    if np.any(norms < 1e-9):
+        raise ValueError(f"plane_normal must be non-zero, got {normal.tolist()}")
+    normal, offset = normal / norms[:, None], offset / norms
+    if not np.all(offset > 0):
+        raise ValueError(f"plane_offset (camera height) must be > 0, got {offset.tolist()}")
     return K, normal, offset
 
 
@@ -232,20 +267,26 @@ def embodied_depth_stages(
 
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
     table = _group_codes(groups)
-    codes = np.empty(batch_labels.shape, np.uint8)
-    road = np.empty_like(surface)
-    ground = np.empty_like(surface)
-    extended = np.empty_like(surface)
-    scene = np.empty_like(surface)
+    road, ground, extended, scene, codes, vertical, holes = _output_block(batch, height, width)
     for b in range(batch):
-        _split_by_labels(
-            batch_labels[b], table, surface[b], codes[b], road[b], ground[b], extended[b]
-        )
-        vertical = (codes[b] & VERTICAL_BIT).astype(bool)
         segments = segments_from(batch_labels[b], None if instances is None else instances[b])
-        extend_ground_kernel(vertical, np.ascontiguousarray(segments), extended[b])
-        filled = fill_holes(extended[b], extended[b] <= 0, method=fill, radius=fill_radius)
-        _compose_scene(filled, codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
+        _frame_stages(
+            batch_labels[b],
+            table,
+            surface[b],
+            np.ascontiguousarray(segments),
+            codes[b],
+            vertical,
+            road[b],
+            ground[b],
+            extended[b],
+        )
+        np.less_equal(extended[b], 0, out=holes)
+        if fill == "fast":
+            fill_pyramid(extended[b], holes, out=scene[b])
+        else:
+            scene[b] = fill_telea(extended[b], holes, radius=fill_radius)
+        _compose_scene(scene[b], codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
 
     def unbatch(x):
         return x[0] if single else x

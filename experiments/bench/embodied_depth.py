@@ -15,6 +15,8 @@ import argparse
 import json
 import os
 import pathlib
+import statistics
+import time
 
 import numpy as np
 
@@ -49,6 +51,19 @@ def sample_frames():
     return out
 
 
+def median_cpu_ms(fn, *, runs: int = 20, warmup: int = 3) -> float:
+    """Median CPU time of ``fn()`` in ms (this process, all threads): on a shared machine
+    this is what the work costs, while wall time also counts waiting for a core."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        start = time.process_time()
+        fn()
+        times.append((time.process_time() - start) * 1e3)
+    return statistics.median(times)
+
+
 def synthetic_frame():
     """A road with cars, a wall and sky, KITTI-sized, for machines without ../shared."""
     K = np.array([[721.5377, 0, 609.5593], [0, 721.5377, 172.854], [0, 0, 1]])
@@ -69,14 +84,16 @@ def stage_times(K, normal, offset, labels, runs):
     table = stage_module._group_codes(DEFAULT_GROUPS)
     surface = surface_depth(K, normal, offset, HEIGHT, WIDTH)[0]
     codes = np.empty(labels.shape, np.uint8)
+    vertical = np.empty(labels.shape, bool)
     road, ground, extended = (np.empty_like(surface) for _ in range(3))
 
     def split():
-        stage_module._split_by_labels(labels, table, surface, codes, road, ground, extended)
+        stage_module._split_by_labels(
+            labels, table, surface, codes, vertical, road, ground, extended
+        )
 
     def extend():
         split()
-        vertical = (codes & stage_module.VERTICAL_BIT).astype(bool)
         extend_ground_kernel(vertical, labels, extended)
 
     extend()
@@ -136,6 +153,11 @@ def main(argv=None) -> dict:
         )
         result[f"pipeline_batch8_{method}_ms"] = median_ms(
             lambda m=method: embodied_depth_stages(*batch_args, fill=m), runs=max(3, runs // 4)
+        )
+    for method in ("fast", "telea"):
+        result[f"pipeline_one_frame_{method}_cpu_ms"] = median_cpu_ms(
+            lambda m=method: embodied_depth_stages(K, normal, offset, labels, fill=m),
+            runs=args.runs if method == "fast" else max(5, args.runs // 3),
         )
     stage_module._SURFACE_CACHE.clear()
     result["pipeline_one_frame_fast_new_plane_every_frame_ms"] = median_ms(
