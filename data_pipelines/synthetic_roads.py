@@ -38,7 +38,7 @@ class SyntheticRoadsConfig(tfds.core.BuilderConfig):
 
     image_size: tuple[int, int] = (96, 320)
     split_sizes: dict = dataclasses.field(
-        default_factory=lambda: {"train": 400, "val": 50, "test": 100, "test_shifted": 100}
+        default_factory=lambda: {"train": 256, "val": 32, "test": 64, "test_shifted": 64}
     )
     seed: int = 0
     with_derived: bool = True
@@ -74,13 +74,20 @@ class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
 
     def _info(self) -> tfds.core.DatasetInfo:
         height, width = self.builder_config.image_size
+
+        def image_tensor(dtype):
+            # Raw bytes: TFDS's default proto float lists cost ~11 ms per 96 × 320 map.
+            return tfds.features.Tensor(
+                shape=(height, width), dtype=dtype, encoding=tfds.features.Encoding.BYTES
+            )
+
         features = {
             "index": tfds.features.Scalar(dtype=np.int64),
             "image": tfds.features.Image(shape=(height, width, 3), encoding_format="png"),
-            "depth": tfds.features.Tensor(shape=(height, width), dtype=np.float32),
-            "sparse_depth": tfds.features.Tensor(shape=(height, width), dtype=np.float32),
-            "labels": tfds.features.Tensor(shape=(height, width), dtype=np.uint8),
-            "instances": tfds.features.Tensor(shape=(height, width), dtype=np.int32),
+            "depth": image_tensor(np.float32),
+            "sparse_depth": image_tensor(np.float32),
+            "labels": image_tensor(np.uint8),
+            "instances": image_tensor(np.int32),
             "K": tfds.features.Tensor(shape=(3, 3), dtype=np.float32),
             "plane_normal": tfds.features.Tensor(shape=(3,), dtype=np.float32),
             "plane_offset": tfds.features.Scalar(dtype=np.float32),
@@ -100,9 +107,7 @@ class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
             ),
         }
         if self.builder_config.with_derived:
-            features["embodied_depth"] = tfds.features.Tensor(
-                shape=(height, width), dtype=np.float32
-            )
+            features["embodied_depth"] = image_tensor(np.float32)
             features["caption"] = tfds.features.Text()
             features["depth_text"] = tfds.features.Text()
         return tfds.core.DatasetInfo(
