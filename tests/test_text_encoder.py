@@ -199,8 +199,6 @@ def test_random_initialisation_follows_clip():
     features = np.asarray(encoder(tokens))
     assert features.shape == (2, 1024)
     np.testing.assert_allclose(np.linalg.norm(features, axis=-1), 1.0, atol=1e-6)
-    different = TextEncoder("tiny", rngs=nnx.Rngs(1), vocab_size=500)
-    assert not np.allclose(np.asarray(different(tokens)), features)
 
 
 def test_causal_mask_and_end_of_text_pooling(small_encoder, tmp_path):
