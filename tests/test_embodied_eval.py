@@ -202,3 +202,24 @@ def test_calib_plane_skips_frames_without_a_road_transform(samples, tmp_path):
                 str(tmp_path / "calib.json"),
             ]
         )
+
+
+def test_figures_are_written_per_frame(samples, tmp_path):
+    figures = tmp_path / "figures"
+    results = embodied_eval.main(
+        [
+            "--kitti-root",
+            str(samples / "object" / "testing"),
+            "--labels-root",
+            str(samples / "labels_espnetv2" / "object" / "testing"),
+            "--out",
+            str(tmp_path / "one.json"),
+            "--figures",
+            str(figures),
+        ]
+    )
+    assert [f["id"] for f in results["frames"]] == ["image_2/000007"]
+    written = sorted(p.name for p in figures.glob("*.png"))
+    assert written == ["image_2__000007_errors.png", "image_2__000007_stages.png"]
+    for name in written:
+        assert cv2.imread(str(figures / name)).shape[0] > 300

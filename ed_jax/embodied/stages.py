@@ -35,6 +35,12 @@ DEFAULT_GROUPS = LabelGroups()
 class EmbodiedStages:
     """Every stage of the embodied depth of one frame or a batch.
 
+    The four computed stages are views of one buffer (see ``_output_block``: allocating it
+    once is ~10x cheaper than separate arrays); keeping one of them keeps the whole buffer
+    (~8 MiB a KITTI frame) alive, so copy what you store for long, e.g.
+    ``np.array(stages.scene)``. ``surface`` is a read-only array shared by every call with
+    the same camera.
+
     Attributes:
         surface, road, ground, extended_ground, scene: float32 [H, W] or [B, H, W] metres,
             0 = invalid (``scene`` is > 0 everywhere).
