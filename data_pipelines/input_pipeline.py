@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import grain
@@ -60,6 +60,7 @@ class ExampleTransform:
     derived: str
     keys: tuple[str, ...]
     max_depth: float
+    postprocess: Callable[[dict[str, Any]], dict[str, Any]] | None = None
 
     def __call__(self, example: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
         example = normalize_example(example)
@@ -92,6 +93,9 @@ class ExampleTransform:
             image = augment.photometric(image, color_rng)
         example["image"] = image
         out = {key: example[key] for key in self.keys if key in example}
+        if self.postprocess is not None:
+            # e.g. tokenised text: fields of fixed shape added to every batch.
+            out.update(self.postprocess(example))
         for key, value in out.items():
             if isinstance(value, np.ndarray) and value.ndim:
                 # Flipped or cropped views → contiguous copies (batching stacks them anyway).
@@ -191,6 +195,7 @@ def make_input_pipeline(
     shard_count: int = 1,
     num_threads: int = 2,
     max_depth: float = 80.0,
+    postprocess: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
 ) -> InputPipeline:
     """Builds the deterministic, resumable grain pipeline.
 
@@ -218,6 +223,9 @@ def make_input_pipeline(
       shard_index, shard_count: this process's share of the data (multi-host).
       num_threads: grain read threads (0 = in the calling thread).
       max_depth: metres, for the on-the-fly embodied depth.
+      postprocess: optional function of the augmented example (all its keys) returning
+        extra fixed-shape fields for the batch, e.g. `lambda e: {"tokens": tokenize(e)}`;
+        it must be deterministic (it runs again after a resume).
 
     Returns:
       An InputPipeline (iterator of dict batches with get_state / set_state).
@@ -252,6 +260,7 @@ def make_input_pipeline(
         derived=derived,
         keys=keys,
         max_depth=float(max_depth),
+        postprocess=postprocess,
     )
     dataset = grain.MapDataset.source(source)
     if shard_count > 1:

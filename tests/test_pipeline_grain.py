@@ -151,3 +151,17 @@ def test_bad_arguments_raise_value_error(arrays):
         make_input_pipeline(source, batch_size=2, seed=0, train=True, derived="yes")
     with pytest.raises(ValueError, match="shard_index"):
         make_input_pipeline(source, batch_size=2, seed=0, train=True, shard_count=2, shard_index=2)
+
+
+def test_postprocess_adds_fixed_shape_fields(arrays):
+    def tokens(example):
+        # Stand-in for a tokenizer: the road fraction of the (flipped, cropped) labels.
+        return {"road_fraction": np.float32((example["labels"] == 7).mean())}
+
+    batch = next(
+        make_input_pipeline(
+            ArraySource(arrays), batch_size=3, seed=0, train=False, postprocess=tokens
+        )
+    )
+    expected = [(arrays["labels"][i] == 7).mean() for i in range(3)]
+    np.testing.assert_allclose(batch["road_fraction"], expected, rtol=1e-6)
