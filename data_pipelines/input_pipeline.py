@@ -122,6 +122,8 @@ def normalize_example(example: dict[str, Any]) -> dict[str, Any]:
             value = str(value)
         elif isinstance(value, (bool, float, int, np.generic)):
             value = np.asarray(value)
+        elif isinstance(value, dict):  # a TFDS Sequence of dicts: lists → arrays
+            value = {name: np.asarray(column) for name, column in value.items()}
         elif isinstance(value, np.ndarray) and key in (*DEPTH_KEYS, "labels", "instances"):
             if value.ndim == 3 and value.shape[-1] == 1:
                 value = value[..., 0]

@@ -24,6 +24,11 @@ def test_data_source_builds_and_reads_the_tiny_config(tmp_path):
     np.testing.assert_allclose(
         np.asarray(stored["objects"]["position"]), fresh["objects"]["position"]
     )
+    from data_pipelines.input_pipeline import normalize_example
+
+    normalized = normalize_example(stored)
+    assert normalized["objects"]["size"].shape == fresh["objects"]["size"].shape
+    assert normalized["caption"] == stored["caption"].decode()
     batch = next(make_input_pipeline(source, batch_size=2, seed=0, train=True))
     assert batch["image"].shape == (2, 48, 160, 3)
     assert batch["caption"].shape == (2,) and isinstance(batch["caption"][0], str)

@@ -197,3 +197,17 @@ def test_bad_config_raises_value_error(tmp_path):
             config=KittiEigenConfig(name="bad2", with_derived=True),
             data_dir=tmp_path,
         )
+
+
+def test_split_file_errors_name_the_line(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("2011_09_26/x/image_02/data/0.png None\n")
+    with pytest.raises(ValueError, match="bad.txt:1: expected 3 fields"):
+        read_split_file(bad)
+    bad.write_text("0.png None 721.5\n")
+    with pytest.raises(ValueError, match="image path must be"):
+        read_split_file(bad)
+    with pytest.raises(ValueError, match="does not exist"):
+        read_split_file(tmp_path / "missing.txt")
+    with pytest.raises(ValueError, match="split must be one of"):
+        packaged_split_file("val")

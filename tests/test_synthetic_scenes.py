@@ -87,10 +87,12 @@ def _inside(primitive, points):
 
 def test_pixel_depth_is_distance_to_the_object_it_shows_by_ray_marching():
     """Marches each ray in 1 cm steps with inside/outside tests only (no intersection code):
-    the first point inside a solid must lie at the rendered depth, in the shown primitive."""
+    the first point inside a solid must lie at the rendered depth, in the shown primitive
+    (on a flat scene and on one whose ground turns into a ramp)."""
     step = 0.01
-    for index in range(2):
-        scene, rng = _scene(index, FLAT)
+    sloped = SceneConfig(image_size=(48, 160), slope_probability=1.0)
+    for index, config in ((0, FLAT), (1, sloped)):
+        scene, rng = _scene(index, config)
         rendered = render_scene(scene, rng)
         height, width = scene.image_size
         rays = _rays(scene.K, height, width) @ scene.rotation  # road frame, camera z = 1
@@ -99,11 +101,21 @@ def test_pixel_depth_is_distance_to_the_object_it_shows_by_ray_marching():
         chosen = object_pixels[pick.choice(len(object_pixels), 25, replace=False)]
         ground_pixels = np.argwhere(rendered.owner == OWNER_GROUND)
         chosen = np.concatenate([chosen, ground_pixels[pick.choice(len(ground_pixels), 10)]])
+        ramp_pixels = np.argwhere(
+            (rendered.owner == OWNER_GROUND) & (rendered.depth > scene.ground.slope_start + 1)
+        )
+        assert (len(ramp_pixels) > 20) == np.isfinite(scene.ground.slope_start)
+        if len(ramp_pixels):
+            chosen = np.concatenate([chosen, ramp_pixels[pick.choice(len(ramp_pixels), 10)]])
         for row, col in chosen:
             depth = float(rendered.depth[row, col])
             t = np.arange(step, depth + 0.5, step)
             points = scene.camera_position + t[:, None] * rays[row, col]
-            solid = points[:, 1] >= 0.0  # under the (flat) ground
+            # Under the ground: flat, then the ramp y = −grade·(z − start) beyond its start.
+            ground = scene.ground
+            beyond = np.maximum(points[:, 2] - ground.slope_start, 0.0)  # 0 when flat (inf)
+            ground_y = -ground.slope_grade * beyond
+            solid = points[:, 1] >= ground_y
             hit_by = np.full(len(t), -1)
             for k, primitive in enumerate(scene.primitives):
                 inside = _inside(primitive, points) & ~solid
