@@ -2,6 +2,7 @@
 manual-download folder (symlinks) with a miniature split file made here."""
 
 import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -211,3 +212,32 @@ def test_split_file_errors_name_the_line(tmp_path):
         read_split_file(tmp_path / "missing.txt")
     with pytest.raises(ValueError, match="split must be one of"):
         packaged_split_file("val")
+
+
+def test_caption_files_and_segmenter_for_missing_label_maps(
+    manual_dir, kitti_samples, shared_models, tmp_path
+):
+    root, split_file = manual_dir
+    # ExpansionNet-style captions: one .txt per image in a mirrored tree.
+    for line in split_file.read_text().splitlines():
+        image = line.split()[0]
+        caption = (root / "captions" / image).with_suffix(".txt")
+        caption.parent.mkdir(parents=True, exist_ok=True)
+        caption.write_text(f"a street scene ({pathlib.PurePosixPath(image).stem})\n")
+    # Frame 2 of drive 0023 loses its label file: the ONNX segmenter makes it.
+    (root / "labels" / DATE / D23 / "image_02" / "data" / "0000000002.png").unlink()
+    model = shared_models / "espnetv2_cityscapes" / "espnetv2_cityscapes.onnx"
+    source = _build(
+        manual_dir, tmp_path, with_labels=True, captions="files", segmenter=f"onnx:{model}"
+    )
+    examples = [normalize_example(source[i]) for i in range(4)]
+    assert examples[0]["caption"] == "a street scene (0000000000)"
+    import cv2
+
+    shipped = cv2.imread(
+        str(kitti_samples / "labels_espnetv2" / "raw" / DATE / D23 / "image_02" / "data"
+            / "0000000002.png"),
+        cv2.IMREAD_UNCHANGED,
+    )  # fmt: skip
+    # The shipped maps were made with this model and recipe (its README).
+    assert (examples[3]["labels"] == shipped).mean() > 0.99
