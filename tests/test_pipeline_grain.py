@@ -165,3 +165,19 @@ def test_postprocess_adds_fixed_shape_fields(arrays):
     )
     expected = [(arrays["labels"][i] == 7).mean() for i in range(3)]
     np.testing.assert_allclose(batch["road_fraction"], expected, rtol=1e-6)
+
+
+def test_shards_split_the_data_without_overlap(arrays):
+    seen = []
+    for shard in range(2):
+        pipeline = make_input_pipeline(
+            ArraySource(arrays),
+            batch_size=3,
+            seed=0,
+            train=False,
+            shard_index=shard,
+            shard_count=2,
+        )
+        seen.append(np.concatenate([b["plane_offset"][b["valid"]] for b in pipeline]))
+    assert len(seen[0]) == len(seen[1]) == 3
+    np.testing.assert_array_equal(np.sort(np.concatenate(seen)), np.sort(arrays["plane_offset"]))
