@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from ed_jax.geometry import (
+    fit_plane_least_squares,
     fit_plane_ransac,
     plane_from_camera_to_road,
     plane_from_height_pitch_roll,
@@ -106,19 +107,28 @@ def lidar_plane(
     rows, cols = np.nonzero(road_mask & (sparse_depth > 0) & (sparse_depth <= max_depth))
     if rows.size < min_points:
         return None
-    rng = np.random.default_rng(seed)
-    if rows.size > _RANSAC_POINTS:
-        keep = np.sort(rng.choice(rows.size, _RANSAC_POINTS, replace=False))
-        rows, cols = rows[keep], cols[keep]
     uv = np.stack([cols, rows], -1).astype(np.float32)  # pixel (u, v) = (column, row)
     points = np.asarray(unproject_pixels(np.asarray(K, np.float32), uv, sparse_depth[rows, cols]))
+    # Hypotheses are scored on a fixed-size random subset (one compiled RANSAC for any N) ...
+    rng = np.random.default_rng(seed)
+    subset = points
+    if len(points) > _RANSAC_POINTS:
+        subset = points[np.sort(rng.choice(len(points), _RANSAC_POINTS, replace=False))]
     padded = np.zeros((_RANSAC_POINTS, 3), np.float32)
-    padded[: len(points)] = points
+    padded[: len(subset)] = subset
     valid = np.zeros(_RANSAC_POINTS, bool)
-    valid[: len(points)] = True
+    valid[: len(subset)] = True
     normal, offset, _ = _ransac(
         padded, valid, jax.random.key(seed), threshold=float(threshold), iterations=iterations
     )
+    # ... and the winner is refined by least squares on its inliers among *all* road points
+    # (twice: the refined plane re-selects its inliers), so the result no longer depends on
+    # which subset was drawn.
+    for _ in range(2):
+        inliers = np.abs(points @ np.asarray(normal) - float(offset)) < threshold
+        if inliers.sum() < min_points:
+            break
+        normal, offset = fit_plane_least_squares(points[inliers])
     normal, offset = _as_numpy(normal, offset)
     if not (np.isfinite(offset) and 0.2 < offset < 5.0 and normal[1] > math.cos(math.radians(30))):
         return None
