@@ -6,7 +6,8 @@ Columns: RGB, Cityscapes labels, depth ground truth, embodied scene depth. Rows:
 examples (train, train, test_shifted) and KITTI raw 2011_09_26 drive 0023 frame 0 from
 ../shared/data/kitti_samples (labels predicted by ESPNetv2, depth = the projected Velodyne
 scan, embodied depth from the nominal 1.65 m plane). The KITTI row is left out when the
-samples are absent.
+samples are absent; when present, the figure holds KITTI data (CC BY-NC-SA 3.0, attribution to
+Geiger et al.), which the caption says.
 """
 
 from __future__ import annotations
@@ -112,7 +113,8 @@ def kitti_row() -> tuple[str, list[np.ndarray]] | None:
         {"K": calibration.K, "plane_normal": normal, "plane_offset": offset, "labels": labels}
     )
     return (
-        "KITTI raw 2011_09_26 drive 0023 #0  (ESPNetv2 labels, LiDAR depth, nominal 1.65 m)",
+        "KITTI raw 2011_09_26 drive 0023 #0  (ESPNetv2 labels, LiDAR depth, nominal 1.65 m "
+        "plane; KITTI frame: Geiger et al., CC BY-NC-SA 3.0)",
         [image, colorize_labels(labels), colorize_depth(depth, dilate=3), colorize_depth(embodied)],
     )
 
