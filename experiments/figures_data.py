@@ -71,7 +71,7 @@ def synthetic_rows(image_size) -> list[tuple[str, list[np.ndarray]]]:
     for title, split, index in (
         ("synthetic train #0", "train", 0),
         ("synthetic train #7", "train", 7),
-        ("synthetic test_shifted #1", "test_shifted", 1),
+        ("synthetic shifted #1", "test_shifted", 1),
     ):
         example = generate_example(index, split=split, config=config, embodied=True)
         height = float(example["camera_height"])
@@ -113,8 +113,8 @@ def kitti_row() -> tuple[str, list[np.ndarray]] | None:
         {"K": calibration.K, "plane_normal": normal, "plane_offset": offset, "labels": labels}
     )
     return (
-        "KITTI raw 2011_09_26 drive 0023 #0  (ESPNetv2 labels, LiDAR depth, nominal 1.65 m "
-        "plane; KITTI frame: Geiger et al., CC BY-NC-SA 3.0)",
+        "KITTI 0023 #0  (raw 2011_09_26 drive 0023 frame 0, ESPNetv2 labels, LiDAR depth, "
+        "nominal 1.65 m plane; KITTI frame: Geiger et al., CC BY-NC-SA 3.0)",
         [image, colorize_labels(labels), colorize_depth(depth, dilate=3), colorize_depth(embodied)],
     )
 
