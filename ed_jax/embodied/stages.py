@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import collections
 import collections.abc
+import concurrent.futures
 import dataclasses
 import functools
+import os
 
 import jax
 import numba
@@ -160,21 +162,26 @@ def _compose_scene(filled, codes, max_depth, sky_depth, scene):
             scene[r, c] = depth
 
 
+@functools.lru_cache(maxsize=4)
+def _executor(workers: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="embodied")
+
+
 def _output_block(batch: int, height: int, width: int):
     """Views into one fresh buffer: road, ground, extended, scene (float32 [B, H, W]), codes
-    (uint8 [B, H, W]) and per-frame scratch masks vertical, holes (bool [H, W]).
+    (uint8 [B, H, W]) and per-frame scratch masks vertical, holes (bool [B, H, W]).
 
     One allocation instead of seven: a KITTI frame's ~8 MiB buffer gets transparent huge
     pages (NumPy advises them from 4 MiB), while seven fresh 0.5-2 MiB arrays cost a page
     fault per 4 KiB on first write, which on this VM took longer than all stages together.
     """
+    shape = (batch, height, width)
     pixels = batch * height * width
-    frame = height * width
-    buffer = np.empty(17 * pixels + 2 * frame, np.uint8)
-    floats = buffer[: 16 * pixels].view(np.float32).reshape(4, batch, height, width)
-    codes = buffer[16 * pixels : 17 * pixels].reshape(batch, height, width)
-    vertical = buffer[17 * pixels : 17 * pixels + frame].view(bool).reshape(height, width)
-    holes = buffer[17 * pixels + frame :].view(bool).reshape(height, width)
+    buffer = np.empty(19 * pixels, np.uint8)
+    floats = buffer[: 16 * pixels].view(np.float32).reshape(4, *shape)
+    codes = buffer[16 * pixels : 17 * pixels].reshape(shape)
+    vertical = buffer[17 * pixels : 18 * pixels].view(bool).reshape(shape)
+    holes = buffer[18 * pixels :].view(bool).reshape(shape)
     return floats[0], floats[1], floats[2], floats[3], codes, vertical, holes
 
 
@@ -274,7 +281,8 @@ def embodied_depth_stages(
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
     table = _group_codes(groups)
     road, ground, extended, scene, codes, vertical, holes = _output_block(batch, height, width)
-    for b in range(batch):
+
+    def one_frame(b: int) -> None:
         segments = segments_from(batch_labels[b], None if instances is None else instances[b])
         _frame_stages(
             batch_labels[b],
@@ -282,17 +290,26 @@ def embodied_depth_stages(
             surface[b],
             np.ascontiguousarray(segments),
             codes[b],
-            vertical,
+            vertical[b],
             road[b],
             ground[b],
             extended[b],
         )
-        np.less_equal(extended[b], 0, out=holes)
+        np.less_equal(extended[b], 0, out=holes[b])
         if fill == "fast":
-            fill_pyramid(extended[b], holes, out=scene[b])
+            fill_pyramid(extended[b], holes[b], out=scene[b])
         else:
-            scene[b] = fill_telea(extended[b], holes, radius=fill_radius)
+            scene[b] = fill_telea(extended[b], holes[b], radius=fill_radius)
         _compose_scene(scene[b], codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
+
+    workers = min(batch, os.cpu_count() or 1)
+    if workers > 1:
+        # Frames are independent and every kernel releases the GIL (numba nogil, cv2), so a
+        # batch uses all cores; the pyramid buffers are per thread.
+        list(_executor(workers).map(one_frame, range(batch)))
+    else:
+        for b in range(batch):
+            one_frame(b)
 
     def unbatch(x):
         return x[0] if single else x
