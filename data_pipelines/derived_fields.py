@@ -43,7 +43,8 @@ def compute_embodied_depth(
         max_depth=max_depth,
         fill=fill,
     )
-    return np.asarray(stages.scene, np.float32)
+    # A copy: the stages share one buffer, and a view would keep all five alive.
+    return np.array(stages.scene, np.float32, copy=True)
 
 
 def compute_text_fields(
