@@ -217,3 +217,13 @@ def test_bad_input_raises_value_error_naming_the_argument(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         embodied_depth_stages(**args)
+
+
+def test_strided_labels_and_jax_inputs_give_the_same_stages():
+    import jax.numpy as jnp
+
+    normal, offset, _, labels = scene_with_objects()
+    wide = np.repeat(labels, 2, axis=1)
+    reference = embodied_depth_stages(K, normal, offset, labels)
+    strided = embodied_depth_stages(jnp.asarray(K), jnp.asarray(normal), offset, wide[:, ::2])
+    np.testing.assert_array_equal(strided.scene, reference.scene)

@@ -267,7 +267,8 @@ def embodied_depth_stages(
     if not (np.isfinite(sky_depth) and sky_depth > 0):
         raise ValueError(f"sky_depth must be finite and > 0, got {sky_depth}")
     single = labels.ndim == 2
-    batch_labels = labels[None] if single else labels
+    # C order: the kernels are compiled for contiguous maps (a strided crop would compile anew).
+    batch_labels = np.ascontiguousarray(labels[None] if single else labels)
     batch, height, width = batch_labels.shape
     if instances is not None:
         instances = np.asarray(instances)

@@ -18,12 +18,12 @@ import pathlib
 import statistics
 import time
 
+import numba
 import numpy as np
 
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
 from ed_jax.embodied.fill import fill_holes
-from ed_jax.embodied.ground_extension import extend_ground_kernel
 from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth, read_rgb
 from ed_jax.embodied.plane_choice import nominal_plane
 from ed_jax.embodied.segmenter import LabelFileSegmenter
@@ -78,6 +78,13 @@ def synthetic_frame():
     return K, np.array([0.0, 1.0, 0.0]), 1.65, labels, None
 
 
+@numba.njit(cache=True, nogil=True)
+def _split_only(labels, table, surface, codes, vertical, road, ground, extended):
+    """The road/ground part of the pipeline's fused sweep, alone (to time it)."""
+    for r in range(labels.shape[0]):
+        stage_module._split_row(r, labels, table, surface, codes, vertical, road, ground, extended)
+
+
 def stage_times(K, normal, offset, labels, runs):
     """Median ms of each stage of one frame, with the same kernels the pipeline calls."""
     K, normal, offset = stage_module._batch_camera(K, normal, offset, 1)
@@ -88,13 +95,12 @@ def stage_times(K, normal, offset, labels, runs):
     road, ground, extended = (np.empty_like(surface) for _ in range(3))
 
     def split():
-        stage_module._split_by_labels(
-            labels, table, surface, codes, vertical, road, ground, extended
-        )
+        _split_only(labels, table, surface, codes, vertical, road, ground, extended)
 
     def extend():
-        split()
-        extend_ground_kernel(vertical, labels, extended)
+        stage_module._frame_stages(
+            labels, table, surface, labels, codes, vertical, road, ground, extended
+        )
 
     extend()
     holes = extended <= 0
