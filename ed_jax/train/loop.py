@@ -38,7 +38,8 @@ class MetricsLog:
     """``metrics.jsonl`` (one JSON object per logged step) plus TensorBoard scalars.
 
     On resume, rows beyond the restored step (written by a killed run after its last
-    checkpoint) are dropped, so the file describes exactly one trajectory.
+    checkpoint) and earlier evaluation rows are dropped, so the file describes exactly one
+    trajectory.
     """
 
     def __init__(self, workdir, *, resume_step: int | None, tensorboard: bool = True):
@@ -50,7 +51,9 @@ class MetricsLog:
                     row = json.loads(line)
                 except json.JSONDecodeError:
                     continue  # a line cut by a kill
-                if resume_step is not None and row.get("step", 0) <= resume_step:
+                # Evaluation rows are rewritten after training, so only train rows are kept.
+                is_train = all(k == "step" or k.startswith("train/") for k in row)
+                if resume_step is not None and row.get("step", 0) <= resume_step and is_train:
                     keep.append(line)
             self.path.write_text("".join(line + "\n" for line in keep))
         self._writer = None
