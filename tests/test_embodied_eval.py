@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import require_shared
 
-from ed_jax.embodied.kitti_frames import discover_frames
+from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth
 from experiments import embodied_eval
 
 DRIVE = "2011_09_26_drive_0023_sync"
@@ -223,3 +223,26 @@ def test_figures_are_written_per_frame(samples, tmp_path):
     assert written == ["image_2__000007_errors.png", "image_2__000007_stages.png"]
     for name in written:
         assert cv2.imread(str(figures / name)).shape[0] > 300
+
+
+def test_discovery_prefers_annotated_ground_truth(samples, tmp_path):
+    date = tmp_path / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    (drive / "image_02/data").mkdir(parents=True)
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+        (date / name).write_text((samples / "raw/2011_09_26" / name).read_text())
+    depth = np.zeros((4, 6), np.uint16)
+    depth[2, 3] = 256 * 10
+    for kind in ("groundtruth", "velodyne_raw"):
+        (drive / "proj_depth" / kind / "image_02").mkdir(parents=True)
+        cv2.imwrite(
+            str(drive / "proj_depth" / kind / "image_02" / "0000000000.png"),
+            depth * (1 if kind == "groundtruth" else 2),
+        )
+    cv2.imwrite(str(drive / "image_02/data/0000000000.png"), np.zeros((4, 6, 3), np.uint8))
+    cv2.imwrite(str(drive / "image_02/data/0000000001.png"), np.zeros((4, 6, 3), np.uint8))
+    frames = discover_frames(tmp_path)
+    assert [f.gt_kind for f in frames] == ["groundtruth"]  # frame 1 has no ground truth
+    assert frames[0].group == "2011_09_26_drive_0001_sync"
+    gt = load_ground_truth(frames[0], (4, 6))
+    assert gt[2, 3] == 10.0 and gt.sum() == 10.0
