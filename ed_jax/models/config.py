@@ -1,0 +1,249 @@
+"""Network configuration: one frozen dataclass and three presets.
+
+The paper (§4) names the components but gives few sizes: the text VAE (1024 → 512 → 256 → 128),
+the latent size d = 128 and the 1/16-resolution latent grid (from WorDepth). Everything else in
+the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width 48, blocks
+4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
+
+Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
+``tiny`` 130,870; ``small`` 2,139,726; ``paper`` 96,392,469.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+#: Encoder levels are at scales 1, 1/2, 1/4, 1/8, 1/16 of the input: four 2× downsamplings.
+NUM_LEVELS = 5
+#: Total downsampling factor between the input image and the latent grid.
+LATENT_STRIDE = 2 ** (NUM_LEVELS - 1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    """Sizes and ablation switches of :class:`ed_jax.models.DepthModel`.
+
+    Attributes:
+        image_size: (H, W) pixels the model is built for; both divisible by 16. The text branch
+            decodes at this size; the image branch accepts any size divisible by 16.
+        latent_dim: d, channels of the latent grid z [B, H/16, W/16, d] (paper: 128).
+        text_feature_dim: size of the CLIP text feature fed to the text VAE (RN50: 1024).
+        text_hidden_dims: hidden widths of the two text-VAE MLPs (paper: 512, 256).
+        max_depth: metres; output cap and divisor normalising the embodied depth input.
+        min_depth: metres; output floor so predictions stay strictly positive (KITTI eval 1e-3).
+        initial_depth: metres; the decoder's output bias starts at this depth everywhere.
+        encoder_widths: channels of each of the 5 encoder levels (1 … 1/16); levels 2–5 must be
+            divisible by 4 (Restormer downsampling is conv to C/4 then pixel-unshuffle).
+        encoder_blocks: Restormer blocks per encoder level (0 = that level only convolves).
+        encoder_heads: MDTA heads per encoder level (must divide the level's width).
+        ffn_expansion: GDFN hidden-width factor (Restormer: 2.66).
+        fusion_dim: d_k, width of each modality's Q, K and V in the cross-attention fusion.
+        fusion_heads: attention heads of the fusion (1 = the paper's equations exactly).
+        sampler_width: channels of the conditional sampler's transformer blocks.
+        sampler_blocks: number of Restormer blocks in the conditional sampler.
+        sampler_heads: MDTA heads in the conditional sampler.
+        decoder_widths: channels of the 5 decoder levels from 1/16 up to full resolution.
+        decoder_blocks: Restormer blocks per decoder level (1/16 first; 0 allowed).
+        decoder_heads: MDTA heads per decoder level (1/16 first).
+        decoder_skips: add encoder features to the decoder on the image branch only (the text
+            branch never sees them, so the decoder weights are truly shared).
+        use_esd: ESD, embodied scene depth as a second input with its own encoder.
+        use_eff: EFF, exchanged-query cross-attention fusion (off: plain concatenation).
+            Needs use_esd (there is nothing to fuse with otherwise).
+        use_td: TD, caption text feeds the text VAE.
+        use_dd: DD, depth descriptions feed the text VAE. The network cannot tell TD from DD
+            (both arrive as one CLIP feature); the switches decide whether a text VAE exists and
+            tell the data pipeline which sentences to combine.
+    """
+
+    image_size: tuple[int, int]
+    latent_dim: int = 128
+    text_feature_dim: int = 1024
+    text_hidden_dims: tuple[int, ...] = (512, 256)
+    max_depth: float = 80.0
+    min_depth: float = 1e-3
+    initial_depth: float = 10.0
+    encoder_widths: tuple[int, ...] = (48, 96, 192, 384, 384)
+    encoder_blocks: tuple[int, ...] = (4, 6, 6, 8, 4)
+    encoder_heads: tuple[int, ...] = (1, 2, 4, 8, 8)
+    ffn_expansion: float = 2.66
+    fusion_dim: int = 384
+    fusion_heads: int = 1
+    sampler_width: int = 384
+    sampler_blocks: int = 4
+    sampler_heads: int = 8
+    decoder_widths: tuple[int, ...] = (384, 384, 192, 96, 48)
+    decoder_blocks: tuple[int, ...] = (4, 8, 6, 6, 4)
+    decoder_heads: tuple[int, ...] = (8, 8, 4, 2, 1)
+    decoder_skips: bool = True
+    use_esd: bool = True
+    use_eff: bool = True
+    use_td: bool = True
+    use_dd: bool = True
+
+    def __post_init__(self):
+        _check_image_size(self.image_size)
+        for name in ("latent_dim", "text_feature_dim", "fusion_dim", "fusion_heads"):
+            _check_positive_int(name, getattr(self, name))
+        for name in ("sampler_width", "sampler_blocks", "sampler_heads"):
+            _check_positive_int(name, getattr(self, name))
+        for name in ("encoder_widths", "encoder_heads", "decoder_widths", "decoder_heads"):
+            _check_levels(name, getattr(self, name))
+        for name in ("encoder_blocks", "decoder_blocks"):
+            _check_levels(name, getattr(self, name), minimum=0)
+        if not self.text_hidden_dims or any(
+            not isinstance(w, int) or w <= 0 for w in self.text_hidden_dims
+        ):
+            raise ValueError(
+                f"text_hidden_dims must be positive ints, got {self.text_hidden_dims!r}"
+            )
+        for level, (width, heads) in enumerate(
+            zip(self.encoder_widths, self.encoder_heads, strict=True)
+        ):
+            if width % heads:
+                raise ValueError(f"encoder_heads[{level}]={heads} must divide width {width}")
+            if level > 0 and width % 4:
+                raise ValueError(f"encoder_widths[{level}]={width} must be divisible by 4")
+        for level, (width, heads) in enumerate(
+            zip(self.decoder_widths, self.decoder_heads, strict=True)
+        ):
+            if width % heads:
+                raise ValueError(f"decoder_heads[{level}]={heads} must divide width {width}")
+        if self.sampler_width % self.sampler_heads:
+            raise ValueError(
+                f"sampler_heads={self.sampler_heads} must divide sampler_width {self.sampler_width}"
+            )
+        if self.fusion_dim % self.fusion_heads:
+            raise ValueError(
+                f"fusion_heads={self.fusion_heads} must divide fusion_dim {self.fusion_dim}"
+            )
+        if not self.ffn_expansion > 0:
+            raise ValueError(f"ffn_expansion must be > 0, got {self.ffn_expansion!r}")
+        if not 0 < self.min_depth < self.initial_depth < self.max_depth:
+            raise ValueError(
+                "need 0 < min_depth < initial_depth < max_depth, got "
+                f"min_depth={self.min_depth!r}, initial_depth={self.initial_depth!r}, "
+                f"max_depth={self.max_depth!r}"
+            )
+        if self.use_eff and not self.use_esd:
+            raise ValueError("use_eff=True needs use_esd=True: fusion needs the depth modality")
+
+    @property
+    def uses_text(self) -> bool:
+        """Whether the model has a text VAE and a text branch (TD or DD on)."""
+        return self.use_td or self.use_dd
+
+    @property
+    def latent_grid(self) -> tuple[int, int]:
+        """(h, w) = (H/16, W/16) of the latent grid at ``image_size``."""
+        return latent_grid_size(self.image_size)
+
+    @property
+    def ablation_row(self) -> int | None:
+        """Row of the paper's Table 6 these switches reproduce, or None for other mixes."""
+        switches = (self.use_esd, self.use_eff, self.use_td, self.use_dd)
+        return _TABLE6_ROWS.get(switches)
+
+
+_TABLE6_ROWS = {
+    (False, False, False, False): 1,
+    (True, False, False, False): 2,
+    (True, True, False, False): 3,
+    (True, True, True, False): 4,
+    (True, True, True, True): 5,
+}
+
+
+def ablation_switches(row: int) -> dict[str, bool]:
+    """The four switches of Table 6 row ``row`` (1–5), as ``ModelConfig`` keyword arguments."""
+    for switches, r in _TABLE6_ROWS.items():
+        if r == row:
+            return dict(zip(("use_esd", "use_eff", "use_td", "use_dd"), switches, strict=True))
+    raise ValueError(f"row must be one of 1..5 (paper Table 6), got {row!r}")
+
+
+def latent_grid_size(image_size: tuple[int, int]) -> tuple[int, int]:
+    """(H/16, W/16) for an image size divisible by 16; ValueError otherwise."""
+    _check_image_size(image_size)
+    return image_size[0] // LATENT_STRIDE, image_size[1] // LATENT_STRIDE
+
+
+def _check_image_size(image_size) -> None:
+    ok = (
+        isinstance(image_size, tuple | list)
+        and len(image_size) == 2
+        and all(isinstance(s, int) and s > 0 and s % LATENT_STRIDE == 0 for s in image_size)
+    )
+    if not ok:
+        raise ValueError(
+            f"image_size must be (H, W) positive ints divisible by {LATENT_STRIDE} (the latent "
+            f"grid is H/16 x W/16; crop or pad the image, e.g. KITTI's 352x1216 KB crop), "
+            f"got {image_size!r}"
+        )
+
+
+def _check_positive_int(name: str, value) -> None:
+    if not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+
+
+def _check_levels(name: str, values, minimum: int = 1) -> None:
+    if (
+        not isinstance(values, tuple | list)
+        or len(values) != NUM_LEVELS
+        or any(not isinstance(v, int) or v < minimum for v in values)
+    ):
+        raise ValueError(f"{name} must be {NUM_LEVELS} ints >= {minimum}, got {values!r}")
+
+
+_PRESETS = {
+    # Tests: 32x64 images, widths 4-16; Restormer blocks only at full resolution and 1/16
+    # (every code path, few XLA ops: compile time dominates the test suite on CPU).
+    "tiny": dict(
+        image_size=(32, 64),
+        latent_dim=8,
+        text_hidden_dims=(32, 16),
+        encoder_widths=(4, 8, 8, 16, 16),
+        encoder_blocks=(1, 0, 0, 0, 1),
+        encoder_heads=(1, 1, 2, 2, 2),
+        fusion_dim=8,
+        fusion_heads=1,
+        sampler_width=16,
+        sampler_blocks=1,
+        sampler_heads=2,
+        decoder_widths=(16, 16, 8, 8, 4),
+        decoder_blocks=(1, 0, 0, 0, 1),
+        decoder_heads=(2, 2, 1, 1, 1),
+    ),
+    # CPU training at 96x320 (KITTI KB crop scaled by ~0.27): ~2.6 M parameters.
+    "small": dict(
+        image_size=(96, 320),
+        latent_dim=64,
+        encoder_widths=(8, 16, 24, 48, 64),
+        # Full- and half-resolution levels only convolve: Restormer blocks there cost most of
+        # the CPU step (measured) and add little at 96x320.
+        encoder_blocks=(0, 0, 1, 1, 2),
+        encoder_heads=(1, 1, 1, 2, 4),
+        fusion_dim=48,
+        fusion_heads=1,
+        sampler_width=64,
+        sampler_blocks=2,
+        sampler_heads=4,
+        decoder_widths=(64, 48, 24, 8, 8),
+        decoder_blocks=(1, 1, 1, 0, 0),
+        decoder_heads=(4, 2, 1, 1, 1),
+    ),
+    # KITTI KB crop 352x1216, d=128; the dataclass defaults are the paper setting.
+    "paper": dict(image_size=(352, 1216)),
+}
+
+
+def model_config(name: str, **overrides) -> ModelConfig:
+    """Preset ``name`` ("tiny", "small", "paper") with keyword overrides.
+
+    Example:
+        ``model_config("small", **ablation_switches(3))`` is Table 6 row 3 at CPU size.
+    """
+    if name not in _PRESETS:
+        raise ValueError(f"name must be one of {sorted(_PRESETS)}, got {name!r}")
+    return ModelConfig(**{**_PRESETS[name], **overrides})

@@ -1,0 +1,135 @@
+"""Depth decoder h(z) shared by the text branch and the image branch (paper §4.2).
+
+z [B, H/16, W/16, d] → 3x3 conv → Restormer stage at 1/16 → four times (conv + pixel-shuffle
+upsampling, Restormer stage) → 3x3 conv to one channel → depth at input resolution.
+
+Output parameterisation: depth = min_depth + (max_depth − min_depth)·sigmoid(x), so every
+prediction lies in [min_depth, max_depth] metres (strictly positive; log-depth losses are safe)
+and the cap is the dataset's max depth (KITTI 80 m). The output bias starts at
+logit((initial_depth − min_depth)/(max_depth − min_depth)), so an untrained decoder predicts
+about ``initial_depth`` everywhere instead of max_depth/2.
+
+Skip connections (``decoder_skips``): on the image branch the encoder features at 1/8, 1/4, 1/2
+and 1 are added after each upsampling through zero-initialised 1x1 convs (``skip_projections``).
+The text branch never passes skips, so every other weight is exercised by both branches and the
+sharing is real; zero initialisation makes both branches start as the same function of z.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ed_jax.models.restormer import RestormerStage, Upsample
+
+
+class DepthDecoder(nnx.Module):
+    """Latent grid → metric depth.
+
+    Submodules ``latent_projection``, ``stages`` (5, 1/16 first), ``upsamples`` (4),
+    ``skip_projections`` (4, or absent without skips) and ``depth_head``.
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        widths: tuple[int, ...],
+        blocks: tuple[int, ...],
+        heads: tuple[int, ...],
+        expansion: float,
+        *,
+        min_depth: float,
+        max_depth: float,
+        initial_depth: float,
+        skip_channels: tuple[int, ...] | None,
+        rngs: nnx.Rngs,
+    ):
+        self.latent_dim = latent_dim
+        self.min_depth = float(min_depth)
+        self.max_depth = float(max_depth)
+        self.latent_projection = nnx.Conv(
+            latent_dim, widths[0], kernel_size=(3, 3), padding="SAME", rngs=rngs
+        )
+        self.stages = nnx.List(
+            [
+                RestormerStage(w, h, n, expansion, rngs=rngs)
+                for w, h, n in zip(widths, heads, blocks, strict=True)
+            ]
+        )
+        self.upsamples = nnx.List(
+            [Upsample(a, b, rngs=rngs) for a, b in zip(widths[:-1], widths[1:], strict=True)]
+        )
+        if skip_channels is not None:
+            if len(skip_channels) != len(widths) - 1:
+                raise ValueError(
+                    f"skip_channels needs {len(widths) - 1} entries (1/8 … 1), got {skip_channels}"
+                )
+            self.skip_projections = nnx.List(
+                [
+                    nnx.Conv(
+                        c,
+                        w,
+                        kernel_size=(1, 1),
+                        use_bias=False,
+                        kernel_init=nnx.initializers.zeros,
+                        rngs=rngs,
+                    )
+                    for c, w in zip(skip_channels, widths[1:], strict=True)
+                ]
+            )
+        else:
+            self.skip_projections = None
+        fraction = (initial_depth - min_depth) / (max_depth - min_depth)
+        self.depth_head = nnx.Conv(
+            widths[-1],
+            1,
+            kernel_size=(3, 3),
+            padding="SAME",
+            # A 10x smaller than LeCun init keeps the initial logits near the bias, so the
+            # untrained net predicts ~initial_depth instead of spanning the whole range.
+            kernel_init=nnx.initializers.variance_scaling(0.01, "fan_in", "truncated_normal"),
+            bias_init=nnx.initializers.constant(math.log(fraction / (1.0 - fraction))),
+            rngs=rngs,
+        )
+
+    def __call__(
+        self, z: jax.Array, skips: list[jax.Array] | None = None
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """Decode a latent grid.
+
+        Args:
+            z: [B, h, w, d] latent (h = H/16, w = W/16).
+            skips: None (text branch) or 4 encoder feature maps at 1/8, 1/4, 1/2, 1:
+                [B, 2h, 2w, C_1], …, [B, 16h, 16w, C_4] (image branch with decoder_skips).
+
+        Returns:
+            (depth [B, 16h, 16w] metres in [min_depth, max_depth],
+             aux {"depth_logits": [B, 16h, 16w]}).
+        """
+        if z.ndim != 4 or z.shape[-1] != self.latent_dim:
+            raise ValueError(f"z must be [B, h, w, {self.latent_dim}], got shape {z.shape}")
+        if skips is not None:
+            if self.skip_projections is None:
+                raise ValueError("skips given but the decoder was built without skip connections")
+            if len(skips) != len(self.skip_projections):
+                raise ValueError(
+                    f"skips must hold {len(self.skip_projections)} maps, got {len(skips)}"
+                )
+        x = self.stages[0](self.latent_projection(z))
+        for level in range(1, len(self.stages)):
+            x = self.upsamples[level - 1](x)
+            if skips is not None:
+                x = x + self.skip_projections[level - 1](skips[level - 1])
+            x = self.stages[level](x)
+        logits = self.depth_head(x)[..., 0]  # [B, H, W]
+        depth = self.min_depth + (self.max_depth - self.min_depth) * jax.nn.sigmoid(logits)
+        return depth, {"depth_logits": logits}
+
+
+def depth_to_logits(depth: jax.Array, min_depth: float, max_depth: float) -> jax.Array:
+    """Inverse of the output parameterisation (for tests and initialisation checks)."""
+    fraction = (jnp.asarray(depth) - min_depth) / (max_depth - min_depth)
+    return jnp.log(fraction) - jnp.log1p(-fraction)

@@ -1,0 +1,335 @@
+"""The full network: text branch and image branch around one shared depth decoder.
+
+Text branch (paper §4.1, trained with probability p):
+    text feature → ``text_vae`` → (mu, sigma); eps ~ N(0, I) on the 1/16 grid;
+    z = mu + eps·sigma → ``decoder`` → depth.
+Image branch (§4.2, probability 1 − p, text VAE frozen):
+    rgb → ``rgb_encoder``; embodied depth → ``depth_encoder``; 1/16 features → ``fusion``;
+    (fused, mu, sigma) → ``sampler`` → eps~; z~ = mu + eps~·sigma → ``decoder`` → depth.
+
+Ablation rows of the paper's Table 6 (``ModelConfig`` switches ESD, EFF, TD, DD), precisely:
+
+1. none on — image-only encoder–decoder: ``rgb_encoder`` → ``fusion`` (parameter-free
+   pass-through of the RGB 1/16 features) → ``sampler`` (unconditioned) → z = eps~ →
+   ``decoder``. No ``depth_encoder`` (None), no ``text_vae`` (None); mu and sigma are ignored
+   (mu = 0, sigma = 1 implicitly); ``text_branch`` raises. Embodied depth is ignored.
+2. ESD — as row 1 plus ``depth_encoder`` on the embodied scene depth; ``fusion`` concatenates
+   the two 1/16 feature maps (no parameters); decoder skips carry both encoders' features.
+3. ESD + EFF — ``fusion`` is the exchanged-query cross-attention (parameters ``rgb_qkv``,
+   ``depth_qkv``; attention maps in aux). Still no text.
+4. ESD + EFF + TD — adds ``text_vae``; the sampler is conditioned on (mu, sigma) and
+   z~ = mu + eps~·sigma; ``text_branch`` exists. The text is the caption only.
+5. ESD + EFF + TD + DD — the full model; same parameters as row 4, the text now also holds the
+   depth descriptions (the switch acts in the data pipeline: ``combine_text(use_depth=...)``).
+
+``parameter_group`` maps state paths to the optimiser groups "text" (text_vae), "image"
+(rgb_encoder, depth_encoder, fusion, sampler) and "decoder" (decoder).
+"""
+
+from __future__ import annotations
+
+import typing
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ed_jax.models.config import LATENT_STRIDE, ModelConfig
+from ed_jax.models.decoder import DepthDecoder
+from ed_jax.models.encoders import RestormerEncoder, normalize_embodied_depth, normalize_rgb
+from ed_jax.models.fusion import ConcatFusion, CrossModalityFusion
+from ed_jax.models.sampler import ConditionalSampler
+from ed_jax.models.text_vae import TextVAE, reparameterize
+
+#: Top-level submodule name → optimiser group.
+PARAMETER_GROUPS = {
+    "text_vae": "text",
+    "rgb_encoder": "image",
+    "depth_encoder": "image",
+    "fusion": "image",
+    "sampler": "image",
+    "decoder": "decoder",
+}
+
+
+def parameter_group(path) -> str:
+    """Optimiser group of an nnx state path.
+
+    Args:
+        path: a state path as yielded by ``nnx.to_flat_state(state)`` /
+            ``jax.tree_util`` key paths, e.g. ``("decoder", "stages", 0, ...)``, or a string
+            ``"decoder/stages/0/..."`` (also "." separated).
+
+    Returns:
+        "text", "image" or "decoder".
+    """
+    if isinstance(path, str):
+        first = path.replace(".", "/").split("/")[0]
+    else:
+        try:
+            head = tuple(path)[0]
+        except (TypeError, IndexError):
+            raise ValueError(f"path must be a non-empty state path, got {path!r}") from None
+        # jax key-path entries (DictKey, GetAttrKey) wrap the name.
+        first = getattr(head, "key", getattr(head, "name", head))
+    if first not in PARAMETER_GROUPS:
+        raise ValueError(f"path must start with one of {sorted(PARAMETER_GROUPS)}, got {path!r}")
+    return PARAMETER_GROUPS[first]
+
+
+class DepthSamples(typing.NamedTuple):
+    """K depth samples from the latent and their per-pixel statistics (metres)."""
+
+    samples: jax.Array  # [K, B, H, W]
+    mean: jax.Array  # [B, H, W]
+    std: jax.Array  # [B, H, W], population std over the K samples
+
+
+class DepthModel(nnx.Module):
+    """Vision-language embodied depth network (see the module docstring for the rows)."""
+
+    def __init__(self, config: ModelConfig, *, rngs: nnx.Rngs):
+        if not isinstance(config, ModelConfig):
+            raise ValueError(f"config must be a ModelConfig, got {type(config).__name__}")
+        self.config = config
+        c = config
+        self.text_vae = (
+            TextVAE(c.text_feature_dim, c.text_hidden_dims, c.latent_dim, rngs=rngs)
+            if c.uses_text
+            else None
+        )
+        encoder_args = (c.encoder_widths, c.encoder_blocks, c.encoder_heads, c.ffn_expansion)
+        self.rgb_encoder = RestormerEncoder(3, *encoder_args, rngs=rngs)
+        self.depth_encoder = RestormerEncoder(1, *encoder_args, rngs=rngs) if c.use_esd else None
+        top = c.encoder_widths[-1]
+        depth_top = top if c.use_esd else 0
+        if c.use_eff:
+            self.fusion = CrossModalityFusion(
+                top, depth_top, c.fusion_dim, c.fusion_heads, rngs=rngs
+            )
+        else:
+            self.fusion = ConcatFusion(top, depth_top)
+        self.sampler = ConditionalSampler(
+            self.fusion.out_channels,
+            c.latent_dim,
+            c.sampler_width,
+            c.sampler_blocks,
+            c.sampler_heads,
+            c.ffn_expansion,
+            conditioned=c.uses_text,
+            rngs=rngs,
+        )
+        skip_channels = None
+        if c.decoder_skips:
+            per_level = c.encoder_widths[-2::-1]  # 1/8, 1/4, 1/2, 1
+            skip_channels = tuple(w * (2 if c.use_esd else 1) for w in per_level)
+        self.decoder = DepthDecoder(
+            c.latent_dim,
+            c.decoder_widths,
+            c.decoder_blocks,
+            c.decoder_heads,
+            c.ffn_expansion,
+            min_depth=c.min_depth,
+            max_depth=c.max_depth,
+            initial_depth=c.initial_depth,
+            skip_channels=skip_channels,
+            rngs=rngs,
+        )
+
+    # ------------------------------------------------------------------ text side
+
+    def encode_text(self, text_feature: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Text feature [B, F] → (mu [B, d], sigma [B, d], log_var [B, d])."""
+        if self.text_vae is None:
+            raise ValueError(
+                "this model has no text VAE (use_td=False and use_dd=False, Table 6 rows 1-3)"
+            )
+        return self.text_vae(text_feature)
+
+    def text_branch(
+        self, text_feature: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """Depth from text alone: z = mu + eps·sigma with eps ~ N(0, I) on the 1/16 grid.
+
+        Args:
+            text_feature: [B, F] CLIP text features.
+            key: PRNG key for eps.
+
+        Returns:
+            (depth [B, H, W] metres at ``config.image_size``, aux with ``mu``, ``sigma``,
+            ``log_var`` [B, d], ``eps`` and ``z`` [B, H/16, W/16, d], ``depth_logits``).
+        """
+        mu, sigma, log_var = self.encode_text(text_feature)
+        h, w = self.config.latent_grid
+        eps = jax.random.normal(key, (mu.shape[0], h, w, self.config.latent_dim), mu.dtype)
+        z = reparameterize(mu, sigma, eps)
+        depth, decoder_aux = self.decoder(z)
+        aux = {"mu": mu, "sigma": sigma, "log_var": log_var, "eps": eps, "z": z, **decoder_aux}
+        return depth, aux
+
+    # ----------------------------------------------------------------- image side
+
+    def _image_latent(self, rgb, embodied_depth, mu, sigma):
+        """Encoders, fusion and sampler: returns (eps~, z~, decoder skips, aux)."""
+        c = self.config
+        if rgb.ndim != 4 or rgb.shape[-1] != 3:
+            raise ValueError(f"rgb must be [B, H, W, 3] in [0, 1], got shape {rgb.shape}")
+        b, height, width, _ = rgb.shape
+        if height % LATENT_STRIDE or width % LATENT_STRIDE:
+            raise ValueError(
+                f"rgb height and width must be divisible by {LATENT_STRIDE}, got {(height, width)}"
+                " (crop or pad the image first)"
+            )
+        # Validate everything before any compute, so bad calls fail fast and clearly.
+        if self.depth_encoder is not None and (
+            embodied_depth is None or embodied_depth.shape != (b, height, width)
+        ):
+            shape = None if embodied_depth is None else embodied_depth.shape
+            raise ValueError(f"embodied_depth must be [{b}, {height}, {width}], got {shape}")
+        if c.uses_text and (mu is None or sigma is None):
+            raise ValueError("mu and sigma [B, d] are required when the model uses text")
+        rgb_features = self.rgb_encoder(normalize_rgb(rgb))
+        depth_features = None
+        if self.depth_encoder is not None:
+            depth_input = normalize_embodied_depth(embodied_depth, c.max_depth)
+            depth_features = self.depth_encoder(depth_input)
+        fused, fusion_aux = self.fusion(
+            rgb_features[-1], None if depth_features is None else depth_features[-1]
+        )
+        aux = {"rgb_features": rgb_features, "fused": fused, **fusion_aux}
+        if depth_features is not None:
+            aux["depth_features"] = depth_features
+        if c.uses_text:
+            # The text VAE is frozen on the image step (paper §4.2): no gradient reaches it
+            # through mu or sigma, whoever computed them.
+            mu = jax.lax.stop_gradient(jnp.asarray(mu, jnp.float32))
+            sigma = jax.lax.stop_gradient(jnp.asarray(sigma, jnp.float32))
+            eps = self.sampler(fused, mu, sigma)
+            z = reparameterize(mu, sigma, eps)
+            aux.update(mu=mu, sigma=sigma, log_var=2.0 * jnp.log(sigma))
+        else:
+            eps = self.sampler(fused)
+            z = eps  # no text: mu = 0, sigma = 1
+        skips = None
+        if c.decoder_skips:
+            skips = []
+            for level in range(len(rgb_features) - 2, -1, -1):  # 1/8, 1/4, 1/2, 1
+                maps = [rgb_features[level]]
+                if depth_features is not None:
+                    maps.append(depth_features[level])
+                skips.append(jnp.concatenate(maps, axis=-1))
+        aux.update(eps=eps, z=z)
+        return eps, z, skips, aux
+
+    def image_branch(
+        self,
+        rgb: jax.Array,
+        embodied_depth: jax.Array | None,
+        mu: jax.Array | None,
+        sigma: jax.Array | None,
+    ) -> tuple[jax.Array, dict]:
+        """Depth from the image, conditioned on the (frozen) text latent.
+
+        Args:
+            rgb: [B, H, W, 3] float in [0, 1]; H, W divisible by 16 (any such size).
+            embodied_depth: [B, H, W] metres, 0 = invalid (required with use_esd; ignored
+                otherwise, may be None).
+            mu: [B, d] text-VAE mean (required with text; ignored without). Gradients are
+                stopped: the image branch never trains the text VAE.
+            sigma: [B, d] text-VAE standard deviation (same).
+
+        Returns:
+            (depth [B, H, W] metres, aux) with ``eps`` and ``z`` [B, H/16, W/16, d], ``mu``,
+            ``sigma``, ``log_var`` (with text), ``rgb_features`` / ``depth_features`` (5 maps
+            each), ``fused`` [B, H/16, W/16, C], the fusion attention maps (with EFF) and
+            ``depth_logits``.
+        """
+        _, _, skips, aux = self._image_latent(rgb, embodied_depth, mu, sigma)
+        depth, decoder_aux = self.decoder(aux["z"], skips)
+        aux.update(decoder_aux)
+        return depth, aux
+
+    def predict(
+        self,
+        rgb: jax.Array,
+        embodied_depth: jax.Array | None = None,
+        text_feature: jax.Array | None = None,
+    ) -> jax.Array:
+        """Inference: text feature → (mu, sigma) → image branch. Returns depth [B, H, W] metres."""
+        mu = sigma = None
+        if self.config.uses_text:
+            if text_feature is None:
+                raise ValueError("text_feature [B, F] is required when the model uses text")
+            mu, sigma, _ = self.encode_text(text_feature)
+        return self.image_branch(rgb, embodied_depth, mu, sigma)[0]
+
+    def sample_depths(
+        self,
+        key: jax.Array,
+        num_samples: int,
+        *,
+        text_feature: jax.Array | None = None,
+        rgb: jax.Array | None = None,
+        embodied_depth: jax.Array | None = None,
+        temperature: float = 1.0,
+    ) -> DepthSamples:
+        """K depth samples from the latent, for a per-pixel uncertainty map (our addition).
+
+        Without ``rgb`` the samples are the text prior's: z_k = mu + eps_k·sigma, eps_k ~ N(0, I)
+        (K outputs of the text branch). With ``rgb`` they are image-conditioned: the sampler's
+        eps~ is perturbed, eps_k = eps~ + temperature·n_k with n_k ~ N(0, I), and
+        z_k = mu + eps_k·sigma (z_k = eps_k without text), decoded with the image's skips.
+        The spread thus measures how much the depth moves within the text VAE's posterior
+        around the image's choice; temperature 0 returns K copies of ``image_branch``.
+
+        Args:
+            key: PRNG key.
+            num_samples: K ≥ 1.
+            text_feature: [B, F] (required when the model uses text).
+            rgb: [B, H, W, 3] in [0, 1] or None.
+            embodied_depth: [B, H, W] metres (with rgb and use_esd).
+            temperature: ≥ 0, noise scale of the image-conditioned samples.
+
+        Returns:
+            DepthSamples(samples [K, B, H, W], mean [B, H, W], std [B, H, W]) in metres.
+        """
+        if not isinstance(num_samples, int) or num_samples < 1:
+            raise ValueError(f"num_samples must be an int >= 1, got {num_samples!r}")
+        if not temperature >= 0:
+            raise ValueError(f"temperature must be >= 0, got {temperature!r}")
+        mu = sigma = None
+        if self.config.uses_text:
+            if text_feature is None:
+                raise ValueError("text_feature [B, F] is required when the model uses text")
+            mu, sigma, _ = self.encode_text(text_feature)
+        skips = None
+        if rgb is None:
+            if mu is None:
+                raise ValueError("rgb is required: a model without text has no text prior")
+            h, w = self.config.latent_grid
+            noise = jax.random.normal(key, (num_samples, mu.shape[0], h, w, mu.shape[-1]))
+            z = mu[None, :, None, None, :] + noise * sigma[None, :, None, None, :]
+        else:
+            eps, _, skips, _ = self._image_latent(rgb, embodied_depth, mu, sigma)
+            noise = jax.random.normal(key, (num_samples, *eps.shape), eps.dtype)
+            eps_k = eps[None] + temperature * noise  # [K, B, h, w, d]
+            if mu is None:
+                z = eps_k
+            else:
+                z = mu[None, :, None, None, :] + eps_k * sigma[None, :, None, None, :]
+        k, b = z.shape[:2]
+        z = z.reshape(k * b, *z.shape[2:])  # [K·B, h, w, d]
+        if skips is not None:
+            skips = [
+                jnp.broadcast_to(s[None], (k, *s.shape)).reshape(k * b, *s.shape[1:]) for s in skips
+            ]
+        depth, _ = self.decoder(z, skips)
+        samples = depth.reshape(k, b, *depth.shape[1:])  # [K, B, H, W]
+        return DepthSamples(samples, samples.mean(axis=0), samples.std(axis=0))
+
+
+def count_parameters(module: nnx.Module | None) -> int:
+    """Number of scalar parameters (nnx.Param leaves) in ``module`` (0 for None)."""
+    if module is None:
+        return 0
+    return int(sum(x.size for x in jax.tree.leaves(nnx.state(module, nnx.Param))))

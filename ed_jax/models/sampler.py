@@ -1,0 +1,78 @@
+"""Conditional sampler f'(x, mu, sigma) → eps~ (paper §4.2).
+
+WorDepth's ``EpsLayer`` concatenates the image features with mu and sigma broadcast to every
+position of the 1/16 grid and maps them to eps~ with convolutions; the paper replaces those with
+"Transformer-based blocks". Here: 1x1 conv of [fused features, mu, sigma] to the sampler width,
+Restormer blocks, then a 3x3 conv to d channels, one eps~ per grid cell:
+eps~ [B, H/16, W/16, d] and z~ = mu + eps~·sigma.
+
+Without text (Table 6 rows 1–3) there is no mu or sigma: the sampler sees only the features
+(its input conv is narrower by 2d) and the model uses z = eps~ directly (mu = 0, sigma = 1).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ed_jax.models.restormer import RestormerStage
+
+
+class ConditionalSampler(nnx.Module):
+    """Fused 1/16 features (+ mu, sigma) → eps~ [B, h, w, d].
+
+    Submodules ``input_projection``, ``blocks`` and ``output_projection``.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        latent_dim: int,
+        width: int,
+        blocks: int,
+        heads: int,
+        expansion: float,
+        *,
+        conditioned: bool,
+        rngs: nnx.Rngs,
+    ):
+        self.in_channels = in_channels
+        self.latent_dim = latent_dim
+        self.conditioned = conditioned
+        cond_channels = 2 * latent_dim if conditioned else 0
+        self.input_projection = nnx.Conv(
+            in_channels + cond_channels, width, kernel_size=(1, 1), rngs=rngs
+        )
+        self.blocks = RestormerStage(width, heads, blocks, expansion, rngs=rngs)
+        self.output_projection = nnx.Conv(
+            width, latent_dim, kernel_size=(3, 3), padding="SAME", rngs=rngs
+        )
+
+    def __call__(
+        self, features: jax.Array, mu: jax.Array | None = None, sigma: jax.Array | None = None
+    ) -> jax.Array:
+        """Predict eps~.
+
+        Args:
+            features: [B, h, w, in_channels] fused features.
+            mu: [B, d] text-VAE mean (required iff the sampler is conditioned).
+            sigma: [B, d] text-VAE standard deviation (same).
+
+        Returns:
+            eps~ [B, h, w, d].
+        """
+        if features.ndim != 4 or features.shape[-1] != self.in_channels:
+            raise ValueError(
+                f"features must be [B, h, w, {self.in_channels}], got shape {features.shape}"
+            )
+        if self.conditioned:
+            b, h, w, _ = features.shape
+            for name, value in (("mu", mu), ("sigma", sigma)):
+                if value is None or value.shape != (b, self.latent_dim):
+                    shape = None if value is None else value.shape
+                    raise ValueError(f"{name} must be [{b}, {self.latent_dim}], got {shape}")
+            cond = jnp.concatenate([mu, sigma], axis=-1)[:, None, None, :]  # [B, 1, 1, 2d]
+            cond = jnp.broadcast_to(cond, (b, h, w, 2 * self.latent_dim))  # [B, h, w, 2d]
+            features = jnp.concatenate([features, cond], axis=-1)
+        return self.output_projection(self.blocks(self.input_projection(features)))
