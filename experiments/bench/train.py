@@ -3,7 +3,9 @@
 Prints JSON: compile seconds of each step, step ms (median of repeated runs after
 warm-up), images/s, FLOPs per step from XLA's cost analysis, achieved GFLOP/s,
 the machine's measured f32 matmul peak (2048² matmul under jit) and the achieved
-fraction of it, with ``os.cpu_count()``.
+fraction of it, with ``os.cpu_count()``. It also measures memory bandwidth and
+reports XLA's bytes accessed per step, so the roofline bound (min(peak,
+intensity × bandwidth)) shows whether a step is memory- or compute-bound.
 """
 
 from __future__ import annotations
@@ -34,11 +36,24 @@ def matmul_peak_gflops(n: int = 2048, repeats: int = 10) -> float:
     return 2 * n**3 / statistics.median(times) / 1e9
 
 
-def _flops(compiled) -> float | None:
+def memory_bandwidth_gbs(n: int = 1 << 25, repeats: int = 10) -> float:
+    """Median GB/s of ``x * 2`` over 128 MiB of f32 under jit (one read + one write)."""
+    x = jnp.ones((n,), jnp.float32)
+    f = jax.jit(lambda a: a * 2.0)
+    f(x).block_until_ready()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        f(x).block_until_ready()
+        times.append(time.perf_counter() - t)
+    return 2 * 4 * n / statistics.median(times) / 1e9
+
+
+def _cost(compiled, name: str) -> float | None:
     analysis = compiled.cost_analysis()
     if isinstance(analysis, list):
         analysis = analysis[0] if analysis else {}
-    value = (analysis or {}).get("flops")
+    value = (analysis or {}).get(name)
     return float(value) if value is not None else None
 
 
@@ -71,7 +86,8 @@ def bench(config_name: str, batch_size: int, repeats: int, compiler_options: dic
         lowered = fn.lower(state, batch)
         compiled = lowered.compile(compiler_options=compiler_options)
         compile_s = time.perf_counter() - t
-        flops = _flops(compiled)
+        flops = _cost(compiled, "flops")
+        bytes_accessed = _cost(compiled, "bytes accessed")
         # Donation consumes the state: keep feeding the returned one.
         state, m = compiled(state, batch)
         jax.block_until_ready(m)
@@ -88,6 +104,12 @@ def bench(config_name: str, batch_size: int, repeats: int, compiler_options: dic
             "images_per_s": round(batch_size / median, 2),
             "flops_per_step": flops,
             "achieved_gflops": round(flops / median / 1e9, 2) if flops else None,
+            "bytes_accessed_per_step": bytes_accessed,
+            # FLOPs per byte of memory traffic (XLA's estimate): below peak / bandwidth the
+            # step is memory-bound, whatever the matmul peak.
+            "arithmetic_intensity": round(flops / bytes_accessed, 2)
+            if flops and bytes_accessed
+            else None,
         }
     return out
 
@@ -105,6 +127,7 @@ def main(argv=None) -> int:
 
     options = FAST_COMPILE_OPTIONS if args.fast_compile else None
     peak = matmul_peak_gflops()
+    bandwidth = memory_bandwidth_gbs()
     result = {
         "config": args.config,
         "batch_size": args.batch_size,
@@ -113,11 +136,17 @@ def main(argv=None) -> int:
         "devices": jax.device_count(),
         "fast_compile": bool(args.fast_compile),
         "matmul_peak_gflops": round(peak, 2),
+        "memory_bandwidth_gbs": round(bandwidth, 2),
+        "ridge_point_flops_per_byte": round(peak / bandwidth, 2),
         "steps": bench(args.config, args.batch_size, args.repeats, options),
     }
     for step in result["steps"].values():
         if step["achieved_gflops"] is not None:
             step["fraction_of_peak"] = round(step["achieved_gflops"] / peak, 4)
+        if step["arithmetic_intensity"] is not None:
+            roofline = min(peak, step["arithmetic_intensity"] * bandwidth)
+            step["roofline_gflops"] = round(roofline, 2)
+            step["fraction_of_roofline"] = round(step["achieved_gflops"] / roofline, 4)
     print(json.dumps(result, indent=2))
     return 0
 
