@@ -18,6 +18,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import os
+import threading
 
 import jax
 import numba
@@ -37,11 +38,12 @@ DEFAULT_GROUPS = LabelGroups()
 class EmbodiedStages:
     """Every stage of the embodied depth of one frame or a batch.
 
-    The four computed stages are views of one buffer (see ``_output_block``: allocating it
-    once is ~10x cheaper than separate arrays); keeping one of them keeps the whole buffer
-    (~8 MiB a KITTI frame) alive, so copy what you store for long, e.g.
-    ``np.array(stages.scene)``. ``surface`` is a read-only array shared by every call with
-    the same camera.
+    ``extended_ground``, ``scene`` and ``codes`` are views of one buffer (see
+    ``_output_block``: one allocation is several times cheaper than separate arrays);
+    keeping one keeps the buffer (~4 MiB a KITTI frame) alive, so copy what you store for
+    long, e.g. ``np.array(stages.scene)``. ``surface`` is a read-only array shared by every
+    call with the same camera. ``road``, ``ground`` and the masks are computed on first
+    access (most callers only want the scene).
 
     Attributes:
         surface, road, ground, extended_ground, scene: float32 [H, W] or [B, H, W] metres,
@@ -49,21 +51,46 @@ class EmbodiedStages:
         masks: stage name -> bool array of the pixels where that stage has a value.
         label_masks: "road", "ground", "sky", "vertical" -> bool masks of the label groups
             (the paper's Fig. 2 d and f).
+        codes: uint8 label-group bit codes per pixel (ROAD_BIT | GROUND_BIT | SKY_BIT |
+            VERTICAL_BIT).
     """
 
     surface: np.ndarray
-    road: np.ndarray
-    ground: np.ndarray
     extended_ground: np.ndarray
     scene: np.ndarray
-    masks: collections.abc.Mapping[str, np.ndarray]
-    label_masks: collections.abc.Mapping[str, np.ndarray]
+    codes: np.ndarray
+
+    @functools.cached_property
+    def road(self) -> np.ndarray:
+        return _masked(self.surface, self.codes, ROAD_BIT)
+
+    @functools.cached_property
+    def ground(self) -> np.ndarray:
+        return _masked(self.surface, self.codes, GROUND_BIT)
+
+    @functools.cached_property
+    def masks(self) -> collections.abc.Mapping[str, np.ndarray]:
+        return LazyMasks(
+            {name: functools.partial(lambda n: self.stage(n) > 0, name) for name in STAGES}
+        )
+
+    @functools.cached_property
+    def label_masks(self) -> collections.abc.Mapping[str, np.ndarray]:
+        bits = {"road": ROAD_BIT, "ground": GROUND_BIT, "sky": SKY_BIT, "vertical": VERTICAL_BIT}
+        return LazyMasks(
+            {name: functools.partial(_bit_mask, self.codes, bit) for name, bit in bits.items()}
+        )
 
     def stage(self, name: str) -> np.ndarray:
         """The depth map of stage ``name`` (one of :data:`STAGES`)."""
         if name not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {name!r}")
         return getattr(self, name)
+
+
+def _masked(surface: np.ndarray, codes: np.ndarray, bit: int) -> np.ndarray:
+    """float32 surface depth where ``codes`` has ``bit``, 0 elsewhere."""
+    return np.where(codes & bit, surface, np.float32(0))
 
 
 @functools.partial(jax.jit, static_argnames=("height", "width", "max_depth"))
@@ -123,28 +150,24 @@ def _group_codes(groups: LabelGroups) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _split_row(r, labels, table, surface, codes, vertical, road, ground, extended):
-    """Row ``r``: group codes and the vertical mask; road and ground stages (0 off their
-    labels); ``extended`` initialised to the ground stage."""
+def _split_row(r, labels, table, surface, codes, vertical, extended):
+    """Row ``r``: group codes and the vertical mask; ``extended`` initialised to the ground
+    stage (the surface depth on flat-ground labels, 0 elsewhere)."""
     for c in range(labels.shape[1]):
         code = table[labels[r, c]]
         codes[r, c] = code
         vertical[r, c] = (code & VERTICAL_BIT) != 0
-        depth = surface[r, c]
-        road[r, c] = depth * np.float32(code & ROAD_BIT)
-        on_ground = depth * np.float32((code & GROUND_BIT) >> 1)
-        ground[r, c] = on_ground
-        extended[r, c] = on_ground
+        extended[r, c] = surface[r, c] * np.float32((code & GROUND_BIT) >> 1)
 
 
 @numba.njit(cache=True, nogil=True)
-def _frame_stages(labels, table, surface, segment, codes, vertical, road, ground, extended):
-    """Road, ground and extended ground of one frame in a single bottom-up sweep: each row is
-    split by labels and then extended while it and the row below are still in cache."""
+def _frame_stages(labels, table, surface, segment, codes, vertical, extended):
+    """Extended ground of one frame in a single bottom-up sweep: each row is split by labels
+    and then extended while it and the row below are still in cache."""
     rows = labels.shape[0]
-    _split_row(rows - 1, labels, table, surface, codes, vertical, road, ground, extended)
+    _split_row(rows - 1, labels, table, surface, codes, vertical, extended)
     for r in range(rows - 2, -1, -1):
-        _split_row(r, labels, table, surface, codes, vertical, road, ground, extended)
+        _split_row(r, labels, table, surface, codes, vertical, extended)
         extend_row(r, vertical, segment, extended)
 
 
@@ -168,21 +191,27 @@ def _executor(workers: int) -> concurrent.futures.ThreadPoolExecutor:
 
 
 def _output_block(batch: int, height: int, width: int):
-    """Views into one fresh buffer: road, ground, extended, scene (float32 [B, H, W]), codes
-    (uint8 [B, H, W]) and per-frame scratch masks vertical, holes (bool [B, H, W]).
+    """Views into one fresh buffer: extended, scene (float32 [B, H, W]) and codes (uint8).
 
-    One allocation instead of seven: a KITTI frame's ~8 MiB buffer gets transparent huge
-    pages (NumPy advises them from 4 MiB), while seven fresh 0.5-2 MiB arrays cost a page
-    fault per 4 KiB on first write, which on this VM took longer than all stages together.
+    One allocation instead of three: fresh arrays cost a page fault per 4 KiB on first
+    write, which on this VM took as long as the stages themselves.
     """
     shape = (batch, height, width)
     pixels = batch * height * width
-    buffer = np.empty(19 * pixels, np.uint8)
-    floats = buffer[: 16 * pixels].view(np.float32).reshape(4, *shape)
-    codes = buffer[16 * pixels : 17 * pixels].reshape(shape)
-    vertical = buffer[17 * pixels : 18 * pixels].view(bool).reshape(shape)
-    holes = buffer[18 * pixels :].view(bool).reshape(shape)
-    return floats[0], floats[1], floats[2], floats[3], codes, vertical, holes
+    buffer = np.empty(9 * pixels, np.uint8)
+    floats = buffer[: 8 * pixels].view(np.float32).reshape(2, *shape)
+    return floats[0], floats[1], buffer[8 * pixels :].reshape(shape)
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-thread reusable bool [H, W] masks (vertical, holes) for one frame at a time."""
+    masks = getattr(_SCRATCH, "masks", None)
+    if masks is None or masks[0].shape != (height, width):
+        masks = _SCRATCH.masks = (np.empty((height, width), bool), np.empty((height, width), bool))
+    return masks
 
 
 def _batch_camera(K, plane_normal, plane_offset, batch: int):
@@ -281,9 +310,10 @@ def embodied_depth_stages(
 
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
     table = _group_codes(groups)
-    road, ground, extended, scene, codes, vertical, holes = _output_block(batch, height, width)
+    extended, scene, codes = _output_block(batch, height, width)
 
     def one_frame(b: int) -> None:
+        vertical, holes = _scratch(height, width)
         segments = segments_from(batch_labels[b], None if instances is None else instances[b])
         _frame_stages(
             batch_labels[b],
@@ -291,16 +321,14 @@ def embodied_depth_stages(
             surface[b],
             np.ascontiguousarray(segments),
             codes[b],
-            vertical[b],
-            road[b],
-            ground[b],
+            vertical,
             extended[b],
         )
-        np.less_equal(extended[b], 0, out=holes[b])
+        np.less_equal(extended[b], 0, out=holes)
         if fill == "fast":
-            fill_pyramid(extended[b], holes[b], out=scene[b])
+            fill_pyramid(extended[b], holes, out=scene[b])
         else:
-            scene[b] = fill_telea(extended[b], holes[b], radius=fill_radius)
+            scene[b] = fill_telea(extended[b], holes, radius=fill_radius)
         _compose_scene(scene[b], codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
 
     workers = min(batch, os.cpu_count() or 1)
@@ -315,24 +343,11 @@ def embodied_depth_stages(
     def unbatch(x):
         return x[0] if single else x
 
-    arrays = {
-        "surface": surface,
-        "road": road,
-        "ground": ground,
-        "extended_ground": extended,
-        "scene": scene,
-    }
-    arrays = {name: unbatch(value) for name, value in arrays.items()}
-    codes = unbatch(codes)
-    label_bits = {"road": ROAD_BIT, "ground": GROUND_BIT, "sky": SKY_BIT, "vertical": VERTICAL_BIT}
     return EmbodiedStages(
-        **arrays,
-        masks=LazyMasks(
-            {name: functools.partial(np.greater, value, 0) for name, value in arrays.items()}
-        ),
-        label_masks=LazyMasks(
-            {name: functools.partial(_bit_mask, codes, bit) for name, bit in label_bits.items()}
-        ),
+        surface=unbatch(surface),
+        extended_ground=unbatch(extended),
+        scene=unbatch(scene),
+        codes=unbatch(codes),
     )
 
 

@@ -79,10 +79,10 @@ def synthetic_frame():
 
 
 @numba.njit(cache=True, nogil=True)
-def _split_only(labels, table, surface, codes, vertical, road, ground, extended):
-    """The road/ground part of the pipeline's fused sweep, alone (to time it)."""
+def _split_only(labels, table, surface, codes, vertical, extended):
+    """The label-split part of the pipeline's fused sweep (codes + ground), alone."""
     for r in range(labels.shape[0]):
-        stage_module._split_row(r, labels, table, surface, codes, vertical, road, ground, extended)
+        stage_module._split_row(r, labels, table, surface, codes, vertical, extended)
 
 
 def stage_times(K, normal, offset, labels, runs):
@@ -92,15 +92,13 @@ def stage_times(K, normal, offset, labels, runs):
     surface = surface_depth(K, normal, offset, HEIGHT, WIDTH)[0]
     codes = np.empty(labels.shape, np.uint8)
     vertical = np.empty(labels.shape, bool)
-    road, ground, extended = (np.empty_like(surface) for _ in range(3))
+    extended = np.empty_like(surface)
 
     def split():
-        _split_only(labels, table, surface, codes, vertical, road, ground, extended)
+        _split_only(labels, table, surface, codes, vertical, extended)
 
     def extend():
-        stage_module._frame_stages(
-            labels, table, surface, labels, codes, vertical, road, ground, extended
-        )
+        stage_module._frame_stages(labels, table, surface, labels, codes, vertical, extended)
 
     extend()
     holes = extended <= 0
@@ -115,9 +113,9 @@ def stage_times(K, normal, offset, labels, runs):
         "surface_cached": median_ms(
             lambda: surface_depth(K, normal, offset, HEIGHT, WIDTH), runs=runs
         ),
-        "road_and_ground": median_ms(split, runs=runs),
+        "split_by_labels": median_ms(split, runs=runs),
     }
-    times["extended_ground"] = median_ms(extend, runs=runs) - times["road_and_ground"]
+    times["extended_ground"] = median_ms(extend, runs=runs) - times["split_by_labels"]
     for method in ("fast", "telea"):
         filled = fill_holes(extended, holes, method=method)
         times[f"fill_{method}"] = median_ms(
