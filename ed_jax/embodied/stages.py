@@ -34,7 +34,7 @@ STAGES = ("surface", "road", "ground", "extended_ground", "scene")
 DEFAULT_GROUPS = LabelGroups()
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # arrays have no single truth value
 class EmbodiedStages:
     """Every stage of the embodied depth of one frame or a batch.
 
