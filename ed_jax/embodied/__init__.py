@@ -20,6 +20,7 @@ from ed_jax.embodied.label_sets import (
     CityscapesLabel,
     LabelGroups,
     colorize_labels,
+    group_codes,
     label_mask,
     train_ids_to_label_ids,
 )
@@ -62,6 +63,7 @@ __all__ = [
     "fill_holes",
     "fill_pyramid",
     "fill_telea",
+    "group_codes",
     "label_mask",
     "lidar_plane",
     "make_segmenter",

@@ -31,6 +31,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ed_jax.embodied.label_sets import GROUND_BIT, VERTICAL_BIT
+
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _interpolate_run(r, start, stop, out):
@@ -113,6 +115,32 @@ def extend_ground_kernel(vertical, segment, out):
     """
     for r in range(out.shape[0] - 2, -1, -1):
         extend_row(r, vertical, segment, out)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def split_row(r, labels, table, surface, codes, vertical, extended):
+    """Row ``r``: group codes and the vertical mask; ``extended`` initialised to the ground
+    stage (the surface depth on flat-ground labels, 0 elsewhere)."""
+    for c in range(labels.shape[1]):
+        code = table[labels[r, c]]
+        codes[r, c] = code
+        vertical[r, c] = (code & VERTICAL_BIT) != 0
+        extended[r, c] = surface[r, c] * np.float32((code & GROUND_BIT) >> 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def extend_frame(labels, table, surface, segment, codes, vertical, extended):
+    """Ground and extended ground of one frame in a single bottom-up sweep: each row is split
+    by labels (group codes from ``table``, see ``label_sets.group_codes``) and then extended
+    while it and the row below are still in cache.
+
+    Kept in this file with ``extend_row``: numba's on-disk cache only notices edits to the
+    file that holds a compiled function."""
+    rows = labels.shape[0]
+    split_row(rows - 1, labels, table, surface, codes, vertical, extended)
+    for r in range(rows - 2, -1, -1):
+        split_row(r, labels, table, surface, codes, vertical, extended)
+        extend_row(r, vertical, segment, extended)
 
 
 def segments_from(labels: np.ndarray, instances: np.ndarray | None) -> np.ndarray:

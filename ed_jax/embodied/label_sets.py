@@ -125,6 +125,23 @@ class LabelGroups:
             raise ValueError(f"vertical ids overlap flat_ground/sky ids: {overlap}")
 
 
+# Bit codes of the label groups, one uint8 per pixel (a pixel can be road and flat ground).
+ROAD_BIT, GROUND_BIT, SKY_BIT, VERTICAL_BIT = 1, 2, 4, 8
+
+
+def group_codes(groups: LabelGroups) -> np.ndarray:
+    """uint8 [256] lookup: the bit code (ROAD_BIT | GROUND_BIT | ...) of every label id."""
+    table = np.zeros(256, dtype=np.uint8)
+    for bit, ids in (
+        (ROAD_BIT, groups.road),
+        (GROUND_BIT, groups.flat_ground),
+        (SKY_BIT, groups.sky),
+        (VERTICAL_BIT, groups.vertical),
+    ):
+        table[list(ids)] |= bit
+    return table
+
+
 def membership_table(ids: frozenset[int]) -> np.ndarray:
     """Boolean lookup table [256]: ``table[label]`` is True for labels in ``ids``.
 

@@ -25,8 +25,15 @@ import numba
 import numpy as np
 
 from ed_jax.embodied.fill import FILL_METHODS, fill_pyramid, fill_telea
-from ed_jax.embodied.ground_extension import extend_row, segments_from
-from ed_jax.embodied.label_sets import LabelGroups
+from ed_jax.embodied.ground_extension import extend_frame, segments_from
+from ed_jax.embodied.label_sets import (
+    GROUND_BIT,
+    ROAD_BIT,
+    SKY_BIT,
+    VERTICAL_BIT,
+    LabelGroups,
+    group_codes,
+)
 from ed_jax.geometry import plane_depth
 from ed_jax.geometry.validation import check_intrinsics
 
@@ -131,44 +138,6 @@ def surface_depth(
     else:
         _SURFACE_CACHE.move_to_end(key)
     return cached
-
-
-ROAD_BIT, GROUND_BIT, SKY_BIT, VERTICAL_BIT = 1, 2, 4, 8
-
-
-def _group_codes(groups: LabelGroups) -> np.ndarray:
-    """uint8 [256] lookup of bit codes per label id (ROAD_BIT | GROUND_BIT | ...)."""
-    table = np.zeros(256, dtype=np.uint8)
-    for bit, ids in (
-        (ROAD_BIT, groups.road),
-        (GROUND_BIT, groups.flat_ground),
-        (SKY_BIT, groups.sky),
-        (VERTICAL_BIT, groups.vertical),
-    ):
-        table[list(ids)] |= bit
-    return table
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _split_row(r, labels, table, surface, codes, vertical, extended):
-    """Row ``r``: group codes and the vertical mask; ``extended`` initialised to the ground
-    stage (the surface depth on flat-ground labels, 0 elsewhere)."""
-    for c in range(labels.shape[1]):
-        code = table[labels[r, c]]
-        codes[r, c] = code
-        vertical[r, c] = (code & VERTICAL_BIT) != 0
-        extended[r, c] = surface[r, c] * np.float32((code & GROUND_BIT) >> 1)
-
-
-@numba.njit(cache=True, nogil=True)
-def _frame_stages(labels, table, surface, segment, codes, vertical, extended):
-    """Extended ground of one frame in a single bottom-up sweep: each row is split by labels
-    and then extended while it and the row below are still in cache."""
-    rows = labels.shape[0]
-    _split_row(rows - 1, labels, table, surface, codes, vertical, extended)
-    for r in range(rows - 2, -1, -1):
-        _split_row(r, labels, table, surface, codes, vertical, extended)
-        extend_row(r, vertical, segment, extended)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -309,13 +278,13 @@ def embodied_depth_stages(
     K, normal, offset = _batch_camera(K, plane_normal, plane_offset, batch)
 
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
-    table = _group_codes(groups)
+    table = group_codes(groups)
     extended, scene, codes = _output_block(batch, height, width)
 
     def one_frame(b: int) -> None:
         vertical, holes = _scratch(height, width)
         segments = segments_from(batch_labels[b], None if instances is None else instances[b])
-        _frame_stages(
+        extend_frame(
             batch_labels[b],
             table,
             surface[b],

@@ -24,7 +24,9 @@ import numpy as np
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
 from ed_jax.embodied.fill import fill_holes
+from ed_jax.embodied.ground_extension import extend_frame, split_row
 from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth, read_rgb
+from ed_jax.embodied.label_sets import group_codes
 from ed_jax.embodied.plane_choice import nominal_plane
 from ed_jax.embodied.segmenter import LabelFileSegmenter
 from ed_jax.embodied.stages import DEFAULT_GROUPS, embodied_depth_stages, surface_depth
@@ -82,13 +84,13 @@ def synthetic_frame():
 def _split_only(labels, table, surface, codes, vertical, extended):
     """The label-split part of the pipeline's fused sweep (codes + ground), alone."""
     for r in range(labels.shape[0]):
-        stage_module._split_row(r, labels, table, surface, codes, vertical, extended)
+        split_row(r, labels, table, surface, codes, vertical, extended)
 
 
 def stage_times(K, normal, offset, labels, runs):
     """Median ms of each stage of one frame, with the same kernels the pipeline calls."""
     K, normal, offset = stage_module._batch_camera(K, normal, offset, 1)
-    table = stage_module._group_codes(DEFAULT_GROUPS)
+    table = group_codes(DEFAULT_GROUPS)
     surface = surface_depth(K, normal, offset, HEIGHT, WIDTH)[0]
     codes = np.empty(labels.shape, np.uint8)
     vertical = np.empty(labels.shape, bool)
@@ -98,7 +100,7 @@ def stage_times(K, normal, offset, labels, runs):
         _split_only(labels, table, surface, codes, vertical, extended)
 
     def extend():
-        stage_module._frame_stages(labels, table, surface, labels, codes, vertical, extended)
+        extend_frame(labels, table, surface, labels, codes, vertical, extended)
 
     extend()
     holes = extended <= 0
