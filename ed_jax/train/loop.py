@@ -131,6 +131,7 @@ def train_loop(
     )
     began = time.perf_counter()
     recent: dict[str, list[float]] = {}
+    last_log_step, last_log_time = start, began
     try:
         for step in range(start, total_steps):
             kind = chooser.choose()
@@ -161,7 +162,11 @@ def train_loop(
                 recent.setdefault(f"{kind}_{name}", []).append(float(value))
             if done % log_every == 0 or done == total_steps:
                 scalars = {k: float(np.mean(v)) for k, v in recent.items()}
-                scalars["steps_per_second"] = bar.format_dict.get("rate") or 0.0
+                now = time.perf_counter()
+                scalars["steps_per_second"] = (done - last_log_step) / max(
+                    now - last_log_time, 1e-9
+                )
+                last_log_step, last_log_time = done, now
                 log.write(done, scalars)
                 recent = {}
             checkpointer.save(
