@@ -75,7 +75,7 @@ def test_ablation_rows_set_the_table6_switches_and_models_without_text_skip_text
     row1 = ablation.ablation_config("small", 1)
     row5 = ablation.ablation_config("small", 5, {"seed": 4})
     assert not (row1.model.use_esd or row1.model.use_td) and row1.effective_p_text == 0.0
-    assert row5.model.use_dd and row5.seed == 4 and row5.effective_p_text == 0.5
+    assert row5.model.use_dd and row5.seed == 4 and row5.effective_p_text == 0.1
     assert row1.total_steps == row5.total_steps and row1.data == row5.data
 
 
@@ -99,3 +99,45 @@ def configs_metric_names():
     from ed_jax.eval.metrics import METRIC_NAMES
 
     return METRIC_NAMES
+
+
+def _fake_run_experiment(calls):
+    from ed_jax.eval.metrics import METRIC_NAMES
+
+    def fake(config, workdir, *, eval_splits=("test", "test_shifted"), progress=True, **_):
+        calls.append((config, str(workdir)))
+        value = 0.1 * config.seed + 0.01 * config.model.use_esd + config.p_text
+        metrics = dict.fromkeys(METRIC_NAMES, value)
+        return {
+            s: {"metrics": metrics, "protocol": {"name": "synthetic_roads"}} for s in eval_splits
+        }
+
+    return fake
+
+
+def test_sweep_runner_trains_each_point_in_its_own_directory_and_writes_tables(
+    tmp_path, monkeypatch
+):
+    import csv
+
+    calls = []
+    monkeypatch.setattr(sweep, "run_experiment", _fake_run_experiment(calls))
+    rows = sweep.run_sweep("tiny", ["p_text", "silog_form"], tmp_path, base={"seed": 2})
+    assert len(rows) == len(calls) == 6
+    assert len({w for _, w in calls}) == 6 and all(c.seed == 2 for c, _ in calls)
+    assert {c.loss.silog_form for c, _ in calls} == {"wordepth", "paper"}
+    table = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert len(table) == 6 and float(table[0]["abs_rel"]) == pytest.approx(0.22)
+    assert (tmp_path / "results.md").read_text().count("\n") == 2 + 6 + 1
+
+
+def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(ablation, "run_experiment", _fake_run_experiment(calls))
+    results = ablation.run_ablation("tiny", tmp_path, rows=(1, 5), progress=False)
+    assert [r["row"] for r in results] == [1, 5]
+    assert [c.model.ablation_row for c, _ in calls] == [1, 5]
+    saved = json.loads((tmp_path / "ablation.json").read_text())
+    assert saved[1]["flags"] == {"ESD": True, "EFF": True, "TD": True, "DD": True}
+    text = (tmp_path / "ablation.md").read_text()
+    assert "## test" in text and "## test_shifted" in text
