@@ -128,7 +128,8 @@ def test_sweep_runner_trains_each_point_in_its_own_directory_and_writes_tables(
     assert {c.loss.silog_form for c, _ in calls} == {"wordepth", "paper"}
     table = list(csv.DictReader((tmp_path / "results.csv").open()))
     assert len(table) == 6 and float(table[0]["abs_rel"]) == pytest.approx(0.22)
-    assert (tmp_path / "results.md").read_text().count("\n") == 2 + 6 + 1
+    lines = (tmp_path / "results.md").read_text().splitlines()
+    assert sum(line.startswith("|") for line in lines) == 2 + 6  # header, rule, 6 points
 
 
 def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
