@@ -328,6 +328,7 @@ def test_parameter_group_covers_every_parameter(tiny):
     flat = nnx.to_flat_state(nnx.state(model, nnx.Param))
     groups = {parameter_group(path) for path, _ in flat}
     assert groups == {"text", "image", "decoder"}
+    assert {model.parameter_group(path) for path, _ in flat} == groups  # method form too
     assert parameter_group(("text_vae", "mean", "layers", 0, "kernel")) == "text"
     assert parameter_group("decoder/stages/0") == "decoder"
     assert parameter_group("fusion.rgb_qkv.kernel") == "image"

@@ -6,7 +6,7 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 130,870; ``small`` 2,139,726; ``paper`` 96,392,469.
+``tiny`` 109,664; ``small`` 2,139,726; ``paper`` 96,392,469.
 """
 
 from __future__ import annotations

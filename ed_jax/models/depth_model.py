@@ -136,6 +136,11 @@ class DepthModel(nnx.Module):
             rngs=rngs,
         )
 
+    @staticmethod
+    def parameter_group(path) -> str:
+        """Optimiser group ("text" | "image" | "decoder") of a state path; see module function."""
+        return parameter_group(path)
+
     # ------------------------------------------------------------------ text side
 
     def encode_text(self, text_feature: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
