@@ -107,9 +107,14 @@ def test_gated_feed_forward_uses_exact_gelu():
 
 
 def test_down_and_upsampling_shapes():
-    x = jnp.ones((2, 8, 12, 6))
-    assert Downsample(6, 12, rngs=nnx.Rngs(0))(x).shape == (2, 4, 6, 12)
-    assert Upsample(6, 3, rngs=nnx.Rngs(0))(x).shape == (2, 16, 24, 3)
+    x = jax.ShapeDtypeStruct((2, 8, 12, 6), jnp.float32)
+
+    def shape(make):  # abstract: no parameters drawn, nothing compiled
+        graphdef, state = nnx.split(nnx.eval_shape(make))
+        return jax.eval_shape(lambda s, x: nnx.merge(graphdef, s)(x), state, x).shape
+
+    assert shape(lambda: Downsample(6, 12, rngs=nnx.Rngs(0))) == (2, 4, 6, 12)
+    assert shape(lambda: Upsample(6, 3, rngs=nnx.Rngs(0))) == (2, 16, 24, 3)
     with pytest.raises(ValueError, match="divisible by 4"):
         Downsample(6, 10, rngs=nnx.Rngs(0))
 
@@ -195,24 +200,17 @@ def test_gaussian_kl():
 
 
 def test_decoder_output_parameterisation_and_initial_depth():
-    decoder = DepthDecoder(
-        3,
-        (8, 8, 4, 4, 4),
-        (0, 0, 0, 0, 0),
-        (1, 1, 1, 1, 1),
-        2.66,
-        min_depth=1e-3,
-        max_depth=80.0,
-        initial_depth=12.0,
-        skip_channels=None,
-        rngs=nnx.Rngs(5),
-    )
+    def make():
+        return DepthDecoder(
+            3, (8, 8, 4, 4, 4), (0, 0, 0, 0, 0), (1, 1, 1, 1, 1), 2.66,
+            min_depth=1e-3, max_depth=80.0, initial_depth=12.0, skip_channels=None,
+            rngs=nnx.Rngs(5),
+        )  # fmt: skip
+
     z = jnp.asarray(RNG.normal(size=(1, 1, 2, 3)), jnp.float32)
-    graphdef, state = nnx.split(decoder)
-    # One compiled program (LLVM optimisation off) instead of ~40 eagerly compiled ops.
+    # Built and run as one compiled program (LLVM optimisation off): ~10 eager compiles less.
     fast = {"xla_backend_optimization_level": 0}
-    decode = jax.jit(lambda s, z: nnx.merge(graphdef, s)(z)).lower(state, z)
-    depth, aux = decode.compile(compiler_options=fast)(state, z)
+    depth, aux = jax.jit(lambda z: make()(z)).lower(z).compile(compiler_options=fast)(z)
     assert depth.shape == (1, 16, 32)
     expected = 1e-3 + (80.0 - 1e-3) * jax.nn.sigmoid(aux["depth_logits"])
     np.testing.assert_allclose(depth, expected, rtol=1e-6)
@@ -221,7 +219,7 @@ def test_decoder_output_parameterisation_and_initial_depth():
     extreme = 1e-3 + (80.0 - 1e-3) * jax.nn.sigmoid(jnp.asarray([-200.0, 200.0]))
     assert float(extreme[0]) > 0 and float(extreme[1]) <= 80.0
     with pytest.raises(ValueError, match="skips"):
-        decoder(jnp.zeros((1, 1, 2, 3)), [jnp.zeros((1, 2, 4, 1))] * 4)
+        nnx.eval_shape(make)(jnp.zeros((1, 1, 2, 3)), [jnp.zeros((1, 2, 4, 1))] * 4)
 
 
 def test_embodied_depth_normalisation():

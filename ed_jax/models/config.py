@@ -6,7 +6,7 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 109,664; ``small`` 2,139,726; ``paper`` 96,392,469.
+``tiny`` 108,197; ``small`` 2,139,726; ``paper`` 96,392,469.
 """
 
 from __future__ import annotations
@@ -197,14 +197,14 @@ def _check_levels(name: str, values, minimum: int = 1) -> None:
 
 
 _PRESETS = {
-    # Tests: 32x64 images, widths 4-16; Restormer blocks only at full resolution and 1/16
-    # (every code path, few XLA ops: compile time dominates the test suite on CPU).
+    # Tests: 32x64 images, widths 4-16; Restormer blocks only on the 1/16 grid (every code
+    # path, few XLA ops: compile time dominates the test suite on CPU).
     "tiny": dict(
         image_size=(32, 64),
         latent_dim=8,
         text_hidden_dims=(32, 16),
         encoder_widths=(4, 8, 8, 16, 16),
-        encoder_blocks=(1, 0, 0, 0, 1),
+        encoder_blocks=(0, 0, 0, 0, 1),
         encoder_heads=(1, 1, 2, 2, 2),
         fusion_dim=8,
         fusion_heads=1,
@@ -212,7 +212,7 @@ _PRESETS = {
         sampler_blocks=1,
         sampler_heads=2,
         decoder_widths=(16, 16, 8, 8, 4),
-        decoder_blocks=(1, 0, 0, 0, 1),
+        decoder_blocks=(1, 0, 0, 0, 0),
         decoder_heads=(2, 2, 1, 1, 1),
     ),
     # CPU training at 96x320 (KITTI KB crop scaled by ~0.27): ~2.6 M parameters.
