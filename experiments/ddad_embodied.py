@@ -2,7 +2,10 @@
 
     python -m experiments.ddad_embodied --ddad-root DIR --segmenter onnx:MODEL.onnx \
         [--split val] [--cameras CAMERA_01 ...] [--scenes 000150 ...] [--masks DIR] \
-        [--plane extrinsics|lidar] [--out results.json]
+        [--plane extrinsics|lidar] [--out results.json] [--figures DIR]
+
+(``python -m experiments.embodied_eval --dataset ddad ...`` runs the same evaluation with
+the benchmark's four cameras by default.)
 
 For every camera frame: the road plane from the extrinsics (DDAD's vehicle frame has the
 road at z = 0) or, with ``--plane lidar``, a RANSAC plane fitted to the ground-truth
@@ -11,95 +14,145 @@ camera-only method); labels from the segmenter (ESPNetv2 at 1024×640 for an ONN
 the five stages at full resolution; and, for each stage, over pixels where both the stage
 and the ground truth are valid (0 < gt ≤ 200 m): ``pixels``, ``within_5`` and
 ``within_10`` (fraction with |d − gt| / gt below 5 % / 10 %), ``abs_rel`` and ``rmse``.
-``pooled`` weights every pixel equally (``ed_jax.embodied.accuracy``, the code of the
-KITTI tables). The JSON has the shape of ``experiments.embodied_eval``'s output.
+``pooled`` weights every pixel equally and ``pooled_by_group`` pools per camera; the
+scoring is ``experiments.embodied_eval.evaluate_prepared``, the code of the KITTI tables,
+so the JSON has the shape of ``experiments.embodied_eval``'s output.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from data_pipelines.ddad.embodied import (
-    DDAD_MAX_DEPTH,
-    frame_embodied_stages,
-    make_ddad_segmenter,
-)
+from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, make_ddad_segmenter
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
-from ed_jax.embodied import STAGES, lidar_plane, make_segmenter
-from ed_jax.embodied.accuracy import ErrorSums, error_sums
+from ed_jax.embodied import LabelGroups, label_mask, lidar_plane, make_segmenter
+from experiments.embodied_eval import PreparedFrame, evaluate_prepared, markdown_tables
 
-ROAD_LABEL = 7
 PLANES = ("extrinsics", "lidar")
 
 
-def lidar_road_plane(frame: DdadFrame, gt: np.ndarray, labels: np.ndarray):
-    """RANSAC plane through the ground-truth points on road pixels, or None if too few."""
-    plane = lidar_plane(frame.K, gt, labels == ROAD_LABEL, max_depth=DDAD_MAX_DEPTH)
+def lidar_road_plane(
+    frame: DdadFrame,
+    gt: np.ndarray,
+    labels: np.ndarray,
+    *,
+    max_depth: float = DDAD_MAX_DEPTH,
+    seed: int = 0,
+    groups: LabelGroups | None = None,
+):
+    """RANSAC plane (normal [3] float32, offset m) through the ground-truth points on road
+    pixels, or None if too few."""
+    road = label_mask(labels, (groups or LabelGroups()).road)
+    plane = lidar_plane(frame.K, gt, road, seed=seed, max_depth=max_depth)
     return None if plane is None else (np.asarray(plane[0], np.float32), float(plane[1]))
 
 
-def evaluate_frames(frames: Sequence[DdadFrame], segmenter, *, plane: str = "extrinsics") -> dict:
-    """Per-frame and pooled stage statistics (the JSON written by :func:`main`)."""
-    if plane not in PLANES:
-        raise ValueError(f"plane must be one of {PLANES}, got {plane!r}")
-    results, pooled = [], {stage: ErrorSums() for stage in STAGES}
-    for frame in frames:
-        gt = frame.ground_truth()
-        labels = segmenter.segment(frame.load_image(), image_path=str(frame.image_path))
-        plane_source = "extrinsics"
-        if plane == "lidar":
-            fitted = lidar_road_plane(frame, gt, labels)
-            if fitted is not None:  # otherwise keep the extrinsics plane, and say so
-                plane_source = "lidar"
-                frame = dataclasses.replace(frame, plane_normal=fitted[0], plane_offset=fitted[1])
-        stages = frame_embodied_stages(frame, labels)
-        per_stage = {}
-        for stage in STAGES:
-            sums = error_sums(stages.stage(stage), gt, max_depth=DDAD_MAX_DEPTH)
-            per_stage[stage] = sums.summary()
-            pooled[stage] = pooled[stage] + sums
-        results.append(
-            {
-                "id": frame.key,
-                "plane": {
-                    "normal": [float(v) for v in frame.plane_normal],
-                    "height": float(frame.plane_offset),
-                    "source": plane_source,
-                },
-                "road_label_fraction": float(np.mean(labels == ROAD_LABEL)),
-                "stages": per_stage,
-            }
+def load_frames(
+    root, split: str, cameras: Sequence[str], *, masks=None, scenes=None
+) -> list[DdadFrame]:
+    """The split's camera frames (``iter_ddad_frames``); ValueError when there are none."""
+    frames = list(iter_ddad_frames(root, split, cameras, masks_dir=masks, scenes=scenes))
+    if not frames:
+        raise ValueError(
+            f"no frames for cameras {list(cameras)} and scenes {scenes} in split {split!r} "
+            f"of {root}"
         )
-    summary = {stage: sums.summary() for stage, sums in pooled.items()}
-    return {"plane": plane, "frames": results, "pooled": summary}
+    return frames
 
 
-def markdown_table(result: dict) -> str:
-    """The pooled numbers in the layout of the paper's embodied-depth tables."""
-    lines = [
-        "| stage | pixels | within 5 % | within 10 % | AbsRel | RMSE (m) |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for stage, s in result["pooled"].items():
-        if s["pixels"]:
-            lines.append(
-                f"| {stage} | {s['pixels']} | {s['within_5']:.3f} | {s['within_10']:.3f} "
-                f"| {s['abs_rel']:.3f} | {s['rmse']:.2f} |"
-            )
-    return "\n".join(lines)
-
-
-def _segmenter(spec: str, root: pathlib.Path):
+def build_segmenter(spec: str, frames: Sequence[DdadFrame]):
+    """``onnx:PATH`` (ESPNetv2-style, at DDAD's 1024×640 input) or ``files:DIR`` of label
+    maps at each image's path relative to the folder holding the scene folders."""
     if spec.startswith("onnx:"):
         return make_ddad_segmenter(spec[len("onnx:") :])
-    return make_segmenter(spec, image_root=root)
+    return make_segmenter(spec, image_root=frames[0].scene.directory.parent)
+
+
+def prepare_ddad_frames(
+    frames: Iterable[DdadFrame],
+    segmenter,
+    *,
+    plane: str,
+    max_depth: float,
+    seed: int,
+    groups: LabelGroups,
+) -> Iterator[PreparedFrame]:
+    """Yields each frame's image, labels, ground truth and plane, grouped by camera."""
+    for frame in frames:
+        gt = frame.ground_truth()
+        image = frame.load_image()
+        labels = segmenter.segment(image, image_path=str(frame.image_path))
+        normal, offset, source = frame.plane_normal, frame.plane_offset, "extrinsics"
+        if plane == "lidar":
+            fitted = lidar_road_plane(
+                frame, gt, labels, max_depth=max_depth, seed=seed, groups=groups
+            )
+            if fitted is None:  # keep the extrinsics plane, and say so
+                source = "extrinsics (lidar fit failed)"
+            else:
+                (normal, offset), source = fitted, "lidar"
+        yield PreparedFrame(
+            frame_id=frame.key,
+            group=frame.camera,
+            image=image,
+            labels=labels,
+            gt=gt,
+            K=frame.K.astype(np.float32),
+            normal=np.asarray(normal, np.float32),
+            offset=np.float32(offset),
+            plane_source=source,
+            extra={
+                "camera_height": float(frame.camera_to_vehicle[2, 3]),
+                "road_label_fraction": float(np.mean(label_mask(labels, groups.road))),
+            },
+        )
+
+
+def evaluate_frames(
+    frames: Sequence[DdadFrame],
+    segmenter,
+    *,
+    plane: str = "extrinsics",
+    max_depth: float = DDAD_MAX_DEPTH,
+    fill: str = "fast",
+    seed: int = 0,
+    figures: pathlib.Path | None = None,
+    log=None,
+) -> dict:
+    """Per-frame, per-camera and pooled stage statistics (the JSON written by :func:`main`).
+
+    Args:
+        frames: DDAD frames (``iter_ddad_frames`` / :func:`load_frames`).
+        segmenter: any ``ed_jax.embodied.Segmenter`` (full-resolution label ids).
+        plane: "extrinsics" or "lidar" (RANSAC on the road's LiDAR points; falls back to
+            the extrinsics when too few).
+        max_depth: stage cap and ground-truth range (0, max_depth], metres.
+        fill: scene-stage hole filling.
+        seed: RANSAC seed of ``plane="lidar"``.
+        figures: folder for the nine-panel and error figures of each frame, or None.
+        log: optional ``log(frame_record)`` after each frame.
+
+    Returns:
+        {"plane", "frames", "pooled", "pooled_by_group"} (see ``evaluate_prepared``).
+    """
+    if plane not in PLANES:
+        raise ValueError(f"plane must be one of {PLANES}, got {plane!r}")
+    if not max_depth > 0:
+        raise ValueError(f"max_depth must be > 0, got {max_depth}")
+    groups = LabelGroups()
+    prepared = prepare_ddad_frames(
+        frames, segmenter, plane=plane, max_depth=max_depth, seed=seed, groups=groups
+    )
+    result = evaluate_prepared(
+        prepared, max_depth=max_depth, fill=fill, groups=groups, figures=figures, log=log
+    )
+    return {"plane": plane, **result}
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -112,18 +165,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--masks", type=pathlib.Path, default=None)
     parser.add_argument("--plane", choices=PLANES, default="extrinsics")
     parser.add_argument("--out", type=pathlib.Path, default=None)
+    parser.add_argument("--figures", type=pathlib.Path, default=None)
     args = parser.parse_args(argv)
 
-    frames = list(
-        iter_ddad_frames(
-            args.ddad_root, args.split, args.cameras, masks_dir=args.masks, scenes=args.scenes
-        )
+    frames = load_frames(
+        args.ddad_root, args.split, args.cameras, masks=args.masks, scenes=args.scenes
     )
-    if not frames:
-        raise ValueError(f"no frames for cameras {args.cameras} in {args.ddad_root}")
-    root = frames[0].scene.directory.parent
-    result = evaluate_frames(frames, _segmenter(args.segmenter, root), plane=args.plane)
-    result["camera_heights"] = {f.key: f.camera_to_vehicle[2, 3] for f in frames}
+    segmenter = build_segmenter(args.segmenter, frames)
+    result = evaluate_frames(frames, segmenter, plane=args.plane, figures=args.figures)
     if args.out is not None:
         args.out.write_text(json.dumps(result, indent=2))
     for frame in result["frames"]:
@@ -132,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             f"{frame['id']}: height {frame['plane']['height']:.3f} m, road within_5 "
             f"{road['within_5']:.3f} within_10 {road['within_10']:.3f} ({road['pixels']} px)"
         )
-    print(markdown_table(result))
+    print(markdown_tables(result["pooled"], result["pooled_by_group"], group_title="camera"))
     return result
 
 

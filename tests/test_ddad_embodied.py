@@ -1,5 +1,8 @@
 """Embodied depth on DDAD scene_02 CAMERA_01 with ESPNetv2 labels vs the projected LiDAR."""
 
+import json
+
+import cv2
 import numpy as np
 import pytest
 
@@ -71,3 +74,89 @@ def test_lidar_plane_lies_below_the_extrinsics_height(evaluated):
     assert 0.05 < frame.plane_offset - offset < 0.15
     # Its orientation agrees with the extrinsics within ~1° (measured 1.05°).
     assert float(np.dot(normal, frame.plane_normal)) > np.cos(np.radians(1.5))
+
+
+def test_embodied_eval_dataset_ddad_reproduces_ddad_embodied(evaluated, tmp_path):
+    from conftest import require_shared
+
+    from experiments import embodied_eval
+
+    _, _, expected = evaluated
+    samples = require_shared("data", "ddad_samples")
+    model = require_shared("models", "espnetv2_cityscapes", "espnetv2_cityscapes.onnx")
+    out = tmp_path / "ddad.json"
+    returned = embodied_eval.main(
+        ["--dataset", "ddad", "--ddad-root", str(samples / "dgp_test_scene"),
+         "--cameras", "CAMERA_01", "--scenes", "scene_02", "--masks", str(samples / "masks"),
+         "--segmenter", f"onnx:{model}", "--out", str(out)]
+    )  # fmt: skip
+    written = json.loads(out.read_text())
+    assert written == json.loads(json.dumps(returned))
+    for key in ("frames", "pooled", "pooled_by_group"):
+        assert written[key] == expected[key]
+    assert set(written["pooled_by_group"]) == {"CAMERA_01"}
+    assert written["pooled_by_group"]["CAMERA_01"] == written["pooled"]
+    config = written["config"]
+    assert config["dataset"] == "ddad" and config["plane"] == "extrinsics"
+    assert config["max_depth"] == 200.0 and written["skipped"] == []
+    # Measured with this command (README): pooled road within_5 0.2455, within_10 0.7511.
+    assert written["pooled"]["road"]["within_5"] == pytest.approx(0.2455, abs=5e-4)
+    assert written["pooled"]["road"]["within_10"] == pytest.approx(0.7511, abs=5e-4)
+    road_pixels = sum(f["stages"]["road"]["pixels"] for f in written["frames"])
+    assert written["pooled"]["road"]["pixels"] == road_pixels
+
+
+def test_figures_of_one_frame_and_the_same_numbers(evaluated, tmp_path):
+    frames, segmenter, expected = evaluated
+    one = frames[:1]
+    result = ddad_embodied.evaluate_frames(one, segmenter, figures=tmp_path)
+    assert result["frames"] == expected["frames"][:1]
+    written = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert written == [
+        "scene_02__00000__CAMERA_01_errors.png",
+        "scene_02__00000__CAMERA_01_stages.png",
+    ]
+    for name in written:
+        assert cv2.imread(str(tmp_path / name)).shape[0] > 300
+
+
+class _NoRoadSegmenter:
+    """Every pixel is sky: no road LiDAR points for a plane fit."""
+
+    def segment(self, image, *, image_path=None):
+        return np.full(image.shape[:2], 23, np.uint8)
+
+
+def test_lidar_plane_without_road_points_keeps_the_extrinsics(evaluated):
+    frames, _, _ = evaluated
+    result = ddad_embodied.evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="lidar")
+    frame = result["frames"][0]
+    assert frame["plane"]["source"] == "extrinsics (lidar fit failed)"
+    assert frame["plane"]["height"] == pytest.approx(frames[0].plane_offset, abs=1e-4)
+    assert frame["road_label_fraction"] == 0.0 and frame["stages"]["road"]["pixels"] == 0
+    with pytest.raises(ValueError, match="plane must be one of"):
+        ddad_embodied.evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="nominal")
+
+
+def test_embodied_eval_ddad_reads_label_files(evaluated, tmp_path):
+    """--labels-root: PNGs at each image's path relative to the folder of the scene folders."""
+    from experiments import embodied_eval
+
+    frames, _, _ = evaluated
+    root = frames[0].scene.directory.parent
+    labels = tmp_path / "labels"
+    for frame in frames:
+        path = labels / frame.image_path.relative_to(root).with_suffix(".png")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), np.full(frame.image_size, 7, np.uint8))  # all road
+    result = embodied_eval.main(
+        ["--dataset", "ddad", "--ddad-root", str(root), "--cameras", "CAMERA_01",
+         "--scenes", "scene_02", "--labels-root", str(labels), "--out", str(tmp_path / "r.json")]
+    )  # fmt: skip
+    assert [f["id"] for f in result["frames"]] == [f.key for f in frames]
+    assert result["config"]["segmentation"] == str(labels)
+    for frame in result["frames"]:
+        assert frame["road_label_fraction"] == 1.0
+        # Everything is road, so the road stage is the plane depth, like the surface stage.
+        assert frame["stages"]["road"] == frame["stages"]["surface"]
+        assert frame["stages"]["road"]["pixels"] > 2000

@@ -246,3 +246,49 @@ def test_discovery_prefers_annotated_ground_truth(samples, tmp_path):
     assert frames[0].group == "2011_09_26_drive_0001_sync"
     gt = load_ground_truth(frames[0], (4, 6))
     assert gt[2, 3] == 10.0 and gt.sum() == 10.0
+
+
+def test_dataset_options_resolve_per_dataset(tmp_path):
+    common = ["--segmenter", "onnx:model.onnx", "--out", str(tmp_path / "r.json")]
+    kitti = embodied_eval.parse_args(["--kitti-root", str(tmp_path), *common])
+    assert (kitti.dataset, kitti.plane, kitti.max_depth) == ("kitti", "nominal", 80.0)
+    ddad = embodied_eval.parse_args(["--dataset", "ddad", "--ddad-root", str(tmp_path), *common])
+    assert (ddad.plane, ddad.max_depth, ddad.split) == ("extrinsics", 200.0, "val")
+    assert tuple(ddad.cameras) == ("CAMERA_01", "CAMERA_05", "CAMERA_06", "CAMERA_09")
+    files = embodied_eval.parse_args(
+        ["--dataset", "ddad", "--ddad-root", str(tmp_path), "--segmenter", "files:labels",
+         "--plane", "lidar", "--max-depth", "120", "--out", "r.json"]
+    )  # fmt: skip
+    assert (files.segmenter, files.plane, files.max_depth) == ("files:labels", "lidar", 120.0)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--dataset", "ddad", "--plane", "nominal"], "DDAD has no nominal mounting"),
+        (["--dataset", "ddad", "--plane", "calib"], "--plane calib is not a ddad choice"),
+        (["--plane", "extrinsics"], "--plane extrinsics is not a kitti choice"),
+        (["--dataset", "ddad", "--camera-height", "1.5"], "--camera-height does not apply"),
+        (["--cameras", "CAMERA_01"], "--cameras does not apply to --dataset kitti"),
+        (["--masks", "m"], "--masks does not apply to --dataset kitti"),
+    ],
+)
+def test_options_of_the_other_dataset_are_refused(tmp_path, capsys, argv, message):
+    root = "--kitti-root" if "ddad" not in argv else "--ddad-root"
+    with pytest.raises(SystemExit):
+        embodied_eval.parse_args(
+            [root, str(tmp_path), "--segmenter", "onnx:m.onnx", "--out", "r.json", *argv]
+        )
+    assert message in capsys.readouterr().err
+
+
+def test_each_dataset_needs_its_root(capsys):
+    for argv, message in (
+        ([], "--dataset kitti needs --kitti-root DIR"),
+        (["--dataset", "ddad", "--kitti-root", "k"], "--kitti-root does not apply"),
+        (["--dataset", "ddad"], "--dataset ddad needs --ddad-root DIR"),
+        (["--dataset", "kitti", "--ddad-root", "d"], "--ddad-root does not apply"),
+    ):
+        with pytest.raises(SystemExit):
+            embodied_eval.parse_args([*argv, "--segmenter", "onnx:m.onnx", "--out", "r.json"])
+        assert message in capsys.readouterr().err
