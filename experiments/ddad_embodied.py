@@ -32,9 +32,14 @@ import numpy as np
 from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, make_ddad_segmenter
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
 from ed_jax.embodied import LabelGroups, label_mask, lidar_plane, make_segmenter
-from experiments.embodied_eval import PreparedFrame, evaluate_prepared, markdown_tables
+from experiments.embodied_eval import (
+    DATASET_PLANES,
+    PreparedFrame,
+    evaluate_prepared,
+    markdown_tables,
+)
 
-PLANES = ("extrinsics", "lidar")
+PLANES = DATASET_PLANES["ddad"]  # ("extrinsics", "lidar")
 
 
 def lidar_road_plane(

@@ -43,6 +43,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH
 from ed_jax.embodied.accuracy import ErrorSums, error_sums
 from ed_jax.embodied.fill import FILL_METHODS
 from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth, read_rgb
@@ -57,6 +58,7 @@ from ed_jax.embodied.plane_choice import (
 )
 from ed_jax.embodied.segmenter import LabelFileSegmenter, OnnxSegmenter
 from ed_jax.embodied.stages import STAGES, embodied_depth_stages
+from ed_jax.eval.ddad_protocol import DDAD_CAMERAS  # the benchmark's four cameras
 
 STAGE_TITLES = {
     "surface": "Embodied Surface Depth",
@@ -73,14 +75,12 @@ DATASETS = ("kitti", "ddad")
 #: Plane choices per dataset; the first is the default.
 DATASET_PLANES = {"kitti": PLANE_CHOICES, "ddad": ("extrinsics", "lidar")}
 #: Ground-truth depth cap per dataset, metres (KITTI Eigen: 80; DDAD benchmark: 200).
-DATASET_MAX_DEPTH = {"kitti": 80.0, "ddad": 200.0}
-#: The DDAD benchmark's cameras (``ed_jax.eval.ddad_protocol.DDAD_CAMERAS``).
-DDAD_DEFAULT_CAMERAS = ("CAMERA_01", "CAMERA_05", "CAMERA_06", "CAMERA_09")
+DATASET_MAX_DEPTH = {"kitti": 80.0, "ddad": DDAD_MAX_DEPTH}
 #: KITTI-only options and their defaults (refused with --dataset ddad when changed).
 KITTI_ONLY = {"kitti_root": None, "camera_height": KITTI_CAMERA_HEIGHT, "pitch_deg": 0.0,
               "roll_deg": 0.0}  # fmt: skip
 #: DDAD-only options and their defaults (refused with --dataset kitti when changed).
-DDAD_ONLY = {"ddad_root": None, "split": "val", "cameras": DDAD_DEFAULT_CAMERAS,
+DDAD_ONLY = {"ddad_root": None, "split": "val", "cameras": DDAD_CAMERAS,
              "scenes": None, "masks": None}  # fmt: skip
 
 
