@@ -145,6 +145,7 @@ def test_non_finite_loss_stops_with_message_and_keeps_last_good_checkpoint(tmp_p
     checkpointer.close()
     assert config == {"test": True}
 
+
 if __name__ == "__main__":
     workdir, total = pathlib.Path(sys.argv[1]), int(sys.argv[2])
     leaves, _, summary = _run_training(workdir, total)
