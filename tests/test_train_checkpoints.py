@@ -91,7 +91,7 @@ def _child_env(cache_dir):
 
 
 def test_sigkilled_run_resumes_to_the_same_state(tmp_path):
-    total = 14
+    total = 20
     env = _child_env(tmp_path / "xla_cache")
 
     def command(workdir):
@@ -112,8 +112,8 @@ def test_sigkilled_run_resumes_to_the_same_state(tmp_path):
     # Kill it mid-run, at an arbitrary moment after a few checkpoints (maybe mid-save).
     while time.time() < deadline and child.poll() is None:
         steps = [int(p.name) for p in ckpt_dir.glob("[0-9]*") if p.name.isdigit()]
-        if steps and max(steps) >= 4:
-            time.sleep(np.random.default_rng().uniform(0.0, 0.2))
+        if steps and max(steps) >= 3:
+            time.sleep(np.random.default_rng().uniform(0.0, 0.05))
             break
         time.sleep(0.02)
     assert child.poll() is None, "child finished before it could be killed"
@@ -123,7 +123,7 @@ def test_sigkilled_run_resumes_to_the_same_state(tmp_path):
 
     subprocess.run(cmd, env=env, cwd=HERE.parent, timeout=300, check=True)
     resumed = np.load(killed / "final.npz")
-    assert 4 <= int(resumed["resumed_from"]) < total
+    assert 3 <= int(resumed["resumed_from"]) < total
     names = [k for k in reference.files if k.startswith("leaf")]
     assert names
     for name in names:
