@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 from ed_jax.eval.metrics import METRIC_NAMES
 from ed_jax.models import ablation_switches
+from experiments import cli
 from experiments.configs import get_config, parse_assignments
 from experiments.train import EVAL_SPLITS, run_experiment
 
@@ -91,4 +91,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
@@ -32,6 +31,7 @@ import numpy as np
 from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, make_ddad_segmenter
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
 from ed_jax.embodied import LabelGroups, label_mask, lidar_plane, make_segmenter
+from experiments import cli
 from experiments.embodied_eval import (
     DATASET_PLANES,
     PreparedFrame,
@@ -191,4 +191,4 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    cli.run(main)

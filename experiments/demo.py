@@ -16,10 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 import time
 
 from ed_jax.eval.metrics import METRIC_NAMES
+from experiments import cli
 from experiments.ablation import run_ablation
 from experiments.configs import parse_assignments
 from experiments.train import EVAL_SPLITS
@@ -76,4 +76,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

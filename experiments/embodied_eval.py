@@ -59,6 +59,7 @@ from ed_jax.embodied.plane_choice import (
 from ed_jax.embodied.segmenter import LabelFileSegmenter, OnnxSegmenter
 from ed_jax.embodied.stages import STAGES, embodied_depth_stages
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS  # the benchmark's four cameras
+from experiments import cli
 
 STAGE_TITLES = {
     "surface": "Embodied Surface Depth",
@@ -472,4 +473,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
+from experiments import cli
 from experiments.configs import config_from_dict
 
 
@@ -72,4 +72,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

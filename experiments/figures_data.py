@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from data_pipelines.derived_fields import compute_embodied_depth  # noqa: E402
 from data_pipelines.synthetic_examples import generate_example  # noqa: E402
 from data_pipelines.synthetic_scene import SceneConfig  # noqa: E402
+from experiments import cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_samples" / "raw" / "2011_09_26"
@@ -151,4 +152,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import sys
 
 import cv2
 import numpy as np
+
+from experiments import cli
 
 
 def read_camera(path: pathlib.Path, camera_height: float):
@@ -196,4 +197,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -13,9 +13,9 @@ import csv
 import json
 import pathlib
 import re
-import sys
 
 from ed_jax.eval.metrics import METRIC_NAMES
+from experiments import cli
 from experiments.configs import get_config, parse_assignments, sweep_points
 from experiments.train import run_experiment
 
@@ -78,4 +78,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

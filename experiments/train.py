@@ -14,12 +14,12 @@ import argparse
 import functools
 import json
 import pathlib
-import sys
 import time
 
 import jax
 import numpy as np
 
+from experiments import cli
 from experiments.configs import ExperimentConfig, get_config, parse_assignments, to_dict
 
 EVAL_SPLITS = ("test", "test_shifted")
@@ -287,4 +287,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)
