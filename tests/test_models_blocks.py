@@ -157,6 +157,24 @@ def test_fusion_follows_the_paper_equations(heads):
         )
 
 
+def test_fusion_residual_adds_the_query_tokens_own_value():
+    plain = CrossModalityFusion(6, 5, 4, 2, rngs=nnx.Rngs(3))
+    residual = CrossModalityFusion(6, 5, 4, 2, residual=True, rngs=nnx.Rngs(3))
+    f_rgb = RNG.normal(size=(2, 2, 3, 6)).astype(np.float32)
+    f_dep = RNG.normal(size=(2, 2, 3, 5)).astype(np.float32)
+    fused_plain, _ = plain(jnp.asarray(f_rgb), jnp.asarray(f_dep))
+    fused_residual, _ = residual(jnp.asarray(f_rgb), jnp.asarray(f_dep))
+
+    def value(layer, f):
+        y = f.reshape(2, 6, -1) @ np.asarray(layer.kernel[...]) + np.asarray(layer.bias[...])
+        return np.split(y, 3, axis=-1)[2].reshape(2, 2, 3, 4)  # V [B, h, w, 4]
+
+    expected = np.asarray(fused_plain) + np.concatenate(
+        [value(plain.rgb_qkv, f_rgb), value(plain.depth_qkv, f_dep)], axis=-1
+    )
+    np.testing.assert_allclose(fused_residual, expected, rtol=1e-4, atol=1e-5)
+
+
 def test_concat_fusion_has_no_parameters():
     fusion = ConcatFusion(3, 2)
     assert not jax.tree.leaves(nnx.state(fusion, nnx.Param))
@@ -225,5 +243,12 @@ def test_decoder_output_parameterisation_and_initial_depth():
 def test_embodied_depth_normalisation():
     depth = jnp.asarray([[0.0, 40.0, 80.0, 200.0, jnp.inf, jnp.nan, -3.0]])
     out = normalize_embodied_depth(depth, 80.0)
-    assert out.shape == (1, 7, 1)
-    np.testing.assert_allclose(out[0, :, 0], [0.0, 0.5, 1.0, 1.0, 1.0, 0.0, 0.0])
+    assert out.shape == (1, 7, 2)
+    # Log depth between 1 m and 80 m: 40 m sits at log(40)/log(80) ≈ 0.842, not 0.5.
+    log_40 = np.log(40.0) / np.log(80.0)
+    np.testing.assert_allclose(out[0, :, 0], [0.0, log_40, 1.0, 1.0, 1.0, 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_array_equal(out[0, :, 1], [0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0])
+    # Below the 1 m floor the depth channel is 0 but the mask still says valid.
+    near = normalize_embodied_depth(jnp.asarray([[0.5, 1.0, np.e]]), 80.0)
+    np.testing.assert_allclose(near[0, :, 0], [0.0, 0.0, 1.0 / np.log(80.0)], rtol=1e-6)
+    np.testing.assert_array_equal(near[0, :, 1], [1.0, 1.0, 1.0])

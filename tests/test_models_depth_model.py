@@ -162,7 +162,7 @@ def test_parameter_counts_of_presets():
         model = nnx.eval_shape(lambda n=name: DepthModel(model_config(n), rngs=nnx.Rngs(0)))
         counts[name] = count_parameters(model)
     # The numbers documented in config.py's docstring.
-    assert counts == {"tiny": 108_197, "small": 2_139_726}, counts
+    assert counts == {"tiny": 108_233, "small": 2_139_798}, counts
     # The paper's text VAE: 1024→512→256→128, twice (mean and log-variance), with biases.
     vae = nnx.eval_shape(lambda: TextVAE(1024, (512, 256), 128, rngs=nnx.Rngs(0)))
     per_mlp = 1024 * 512 + 512 + 512 * 256 + 256 + 256 * 128 + 128
@@ -246,8 +246,9 @@ def test_ablation_rows_change_the_parameter_tree():
     # Row 1: image only. No depth encoder, no text VAE, fusion is a parameter-free pass-through.
     assert models[1].depth_encoder is None and models[1].text_vae is None
     assert isinstance(models[1].fusion, ConcatFusion) and counts[1]["fusion"] == 0
-    # Row 2: + embodied depth encoder (same architecture as the RGB one bar the input conv).
-    assert counts[2]["depth_encoder"] == counts[2]["rgb_encoder"] - 2 * 9 * 4
+    # Row 2: + embodied depth encoder (same architecture as the RGB one bar the input conv,
+    # which reads 2 channels, log depth and validity, instead of 3).
+    assert counts[2]["depth_encoder"] == counts[2]["rgb_encoder"] - 1 * 9 * 4
     assert isinstance(models[2].fusion, ConcatFusion) and counts[2]["fusion"] == 0
     # Row 3: + cross-attention fusion; its output width differs from the concatenation.
     assert isinstance(models[3].fusion, CrossModalityFusion)

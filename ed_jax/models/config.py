@@ -6,7 +6,8 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 108,197; ``small`` 2,139,726; ``paper`` 96,392,469.
+``tiny`` 108,233; ``small`` 2,139,798; ``paper`` 96,392,901 (the embodied-depth encoder reads
+2 channels: log depth and validity).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class ModelConfig:
         ffn_expansion: GDFN hidden-width factor (Restormer: 2.66).
         fusion_dim: d_k, width of each modality's Q, K and V in the cross-attention fusion.
         fusion_heads: attention heads of the fusion (1 = the paper's equations exactly).
+        fusion_residual: add each query token's own value to its attention output (see
+            ``ed_jax.models.fusion``; off = the paper's equations exactly).
         sampler_width: channels of the conditional sampler's transformer blocks.
         sampler_blocks: number of Restormer blocks in the conditional sampler.
         sampler_heads: MDTA heads in the conditional sampler.
@@ -69,6 +72,7 @@ class ModelConfig:
     ffn_expansion: float = 2.66
     fusion_dim: int = 384
     fusion_heads: int = 1
+    fusion_residual: bool = False
     sampler_width: int = 384
     sampler_blocks: int = 4
     sampler_heads: int = 8

@@ -36,7 +36,12 @@ from flax import nnx
 
 from ed_jax.models.config import LATENT_STRIDE, ModelConfig
 from ed_jax.models.decoder import DepthDecoder
-from ed_jax.models.encoders import RestormerEncoder, normalize_embodied_depth, normalize_rgb
+from ed_jax.models.encoders import (
+    EMBODIED_DEPTH_CHANNELS,
+    RestormerEncoder,
+    normalize_embodied_depth,
+    normalize_rgb,
+)
 from ed_jax.models.fusion import ConcatFusion, CrossModalityFusion
 from ed_jax.models.sampler import ConditionalSampler
 from ed_jax.models.text_vae import TextVAE, reparameterize
@@ -100,12 +105,21 @@ class DepthModel(nnx.Module):
         )
         encoder_args = (c.encoder_widths, c.encoder_blocks, c.encoder_heads, c.ffn_expansion)
         self.rgb_encoder = RestormerEncoder(3, *encoder_args, rngs=rngs)
-        self.depth_encoder = RestormerEncoder(1, *encoder_args, rngs=rngs) if c.use_esd else None
+        self.depth_encoder = (
+            RestormerEncoder(EMBODIED_DEPTH_CHANNELS, *encoder_args, rngs=rngs)
+            if c.use_esd
+            else None
+        )
         top = c.encoder_widths[-1]
         depth_top = top if c.use_esd else 0
         if c.use_eff:
             self.fusion = CrossModalityFusion(
-                top, depth_top, c.fusion_dim, c.fusion_heads, rngs=rngs
+                top,
+                depth_top,
+                c.fusion_dim,
+                c.fusion_heads,
+                residual=c.fusion_residual,
+                rngs=rngs,
             )
         else:
             self.fusion = ConcatFusion(top, depth_top)

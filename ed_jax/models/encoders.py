@@ -7,8 +7,15 @@ the last feature map sits on the 1/16 latent grid the conditional sampler needs.
 
 Input normalisation (documented here because it is part of the model's contract):
 - RGB in [0, 1] is mapped to [-1, 1] by ``2·rgb − 1``.
-- Embodied depth in metres (0 = invalid) is divided by ``max_depth``; +inf (sky) becomes
-  ``max_depth`` first, NaN and negatives become 0 (invalid), so the input lies in [0, 1].
+- Embodied depth in metres (0 = invalid) becomes two channels: log depth scaled to [0, 1]
+  between ``EMBODIED_LOG_FLOOR`` (1 m) and ``max_depth`` (0 where invalid), and the validity
+  mask. +inf (sky) becomes ``max_depth`` first; NaN and non-positive values are invalid.
+  Why log: the decoder outputs max_depth·sigmoid(logit), and for depths well below the cap the
+  logit is ≈ log(depth / max_depth); a log-depth input is then one linear map away from the
+  output logit, while ``depth / max_depth`` squeezes the near road (5–20 m, most pixels) into
+  [0.06, 0.25] and needs a learned logarithm. The mask keeps "invalid" apart from "1 m away".
+  Measured on the CPU demo (``small`` row 5, 150 steps, batch 4, on ``val``): abs_rel 0.4215
+  with depth / max_depth, 0.3695 with log depth + mask (row 1, image only: 0.371).
 """
 
 from __future__ import annotations
@@ -25,11 +32,25 @@ def normalize_rgb(rgb: jax.Array) -> jax.Array:
     return 2.0 * jnp.asarray(rgb, jnp.float32) - 1.0
 
 
+#: Metres; embodied depths below this share the lowest log-depth input value (0).
+EMBODIED_LOG_FLOOR = 1.0
+#: Channels of the normalised embodied depth: log depth and validity mask.
+EMBODIED_DEPTH_CHANNELS = 2
+
+
 def normalize_embodied_depth(depth: jax.Array, max_depth: float) -> jax.Array:
-    """Embodied depth [B, H, W] metres (0 = invalid, inf = sky) → [B, H, W, 1] in [0, 1]."""
+    """Embodied depth [B, H, W] metres (0 = invalid, inf = sky) → [B, H, W, 2] in [0, 1].
+
+    Channel 0: (log d − log 1 m) / (log max_depth − log 1 m) with d clipped to
+    [1 m, max_depth], 0 where invalid. Channel 1: 1 where valid (d > 0), else 0.
+    """
     depth = jnp.asarray(depth, jnp.float32)
     depth = jnp.nan_to_num(depth, nan=0.0, posinf=max_depth, neginf=0.0)
-    return (jnp.clip(depth, 0.0, max_depth) / max_depth)[..., None]
+    valid = depth > 0.0
+    clipped = jnp.clip(depth, EMBODIED_LOG_FLOOR, max_depth)
+    log_depth = jnp.log(clipped / EMBODIED_LOG_FLOOR) / jnp.log(max_depth / EMBODIED_LOG_FLOOR)
+    log_depth = jnp.where(valid, log_depth, 0.0)
+    return jnp.stack([log_depth, valid.astype(jnp.float32)], axis=-1)
 
 
 class RestormerEncoder(nnx.Module):

@@ -10,8 +10,16 @@ The paper's equations, applied to the 1/16-resolution tokens of both encoders:
 The paper prints the scale as d_k; we use √d_k, the standard scaled dot product, which is what
 "scaling factor" means in every transformer it builds on. F^r_qkv and F^d_qkv are linear maps
 (with bias). With ``heads > 1`` the same equations run per head on d_k/heads channels; the paper
-setting is one head. No residual, norm or output projection: the concatenation is the output,
-as in the equations.
+setting is one head. No norm or output projection: the concatenation is the output, as in the
+equations.
+
+Optional residual (``residual=True``, our addition; ``ModelConfig.fusion_residual``): each
+attention output also receives its query token's own value, F_f^d = softmax(Q_r K_dᵀ/√d_k) V_d
++ V_r and F_f^r = softmax(Q_d K_rᵀ/√d_k) V_r + V_d. Why: without it every fused token is a
+convex mix of the other modality's values, and with a freshly initialised (near-uniform)
+attention that mix is about the image mean, so the latent grid starts spatially flat and the
+1/16 layout of both encoders has to be relearned through the attention. The residual is the
+standard transformer form and keeps each token's own (spatial) content from the first step.
 
 With EFF off (Table 6 rows 1–2) :class:`ConcatFusion` replaces it: a parameter-free
 concatenation of the 1/16 features that are present.
@@ -33,12 +41,20 @@ class CrossModalityFusion(nnx.Module):
     """
 
     def __init__(
-        self, rgb_channels: int, depth_channels: int, dim: int, heads: int, *, rngs: nnx.Rngs
+        self,
+        rgb_channels: int,
+        depth_channels: int,
+        dim: int,
+        heads: int,
+        *,
+        residual: bool = False,
+        rngs: nnx.Rngs,
     ):
         if dim % heads:
             raise ValueError(f"heads={heads} must divide dim={dim}")
         self.dim = dim
         self.heads = heads
+        self.residual = bool(residual)
         self.rgb_qkv = nnx.Linear(rgb_channels, 3 * dim, rngs=rngs)
         self.depth_qkv = nnx.Linear(depth_channels, 3 * dim, rngs=rngs)
 
@@ -84,6 +100,9 @@ class CrossModalityFusion(nnx.Module):
         attn_dr = jax.nn.softmax(jnp.einsum("bnqc,bnkc->bnqk", q_d, k_r) * scale, axis=-1)
         fused_d = jnp.einsum("bnqk,bnkc->bnqc", attn_rd, v_d)  # F_f^d [B, heads, N, c]
         fused_r = jnp.einsum("bnqk,bnkc->bnqc", attn_dr, v_r)  # F_f^r [B, heads, N, c]
+        if self.residual:
+            fused_d = fused_d + v_r  # the RGB query token keeps its own value
+            fused_r = fused_r + v_d  # the depth query token keeps its own value
 
         def merge_heads(t):
             return t.transpose(0, 2, 1, 3).reshape(b, h, w, self.dim)  # [B, h, w, dim]
