@@ -103,7 +103,9 @@ def needs_labels(model_config) -> bool:
     return bool(model_config.use_esd or model_config.uses_text)
 
 
-def ddad_model_inputs(frames, config, *, segmenter=None, featurizer=None) -> dict:
+def ddad_model_inputs(
+    frames, config, *, segmenter=None, featurizer=None, text_batch_size: int | None = None
+) -> dict:
     """The image-branch inputs of DDAD frames at the checkpoint's input size.
 
     Args:
@@ -114,6 +116,8 @@ def ddad_model_inputs(frames, config, *, segmenter=None, featurizer=None) -> dic
         required when :func:`needs_labels` (otherwise the embodied depth is all 0, unread).
       featurizer: the run's frozen ``TextFeaturizer`` (``make_featurizer(config)``);
         required for models with text.
+      text_batch_size: texts per encoder call (default: all frames); a fixed value keeps
+        one compiled encoder program across calls with fewer frames.
 
     Returns:
       {"image": uint8 [N, H, W, 3], "embodied_depth": float32 [N, H, W] metres (0 = invalid),
@@ -172,7 +176,7 @@ def ddad_model_inputs(frames, config, *, segmenter=None, featurizer=None) -> dic
         # Encoded without the trainer's .npz cache: these texts come from a fresh
         # segmentation of each frame, so a cache would only add one file per batch.
         out["text_feature"] = encode_texts(
-            featurizer.encoder, featurizer.tokenizer, texts, batch_size=max(n, 1)
+            featurizer.encoder, featurizer.tokenizer, texts, batch_size=text_batch_size or max(n, 1)
         )
     return out
 
@@ -223,7 +227,11 @@ class BatchedDdadPredictions:
     def _predict_batch(self, start: int) -> None:
         batch = self.frames[start : start + self.batch_size]
         inputs = ddad_model_inputs(
-            batch, self.config, segmenter=self.segmenter, featurizer=self.featurizer
+            batch,
+            self.config,
+            segmenter=self.segmenter,
+            featurizer=self.featurizer,
+            text_batch_size=self.batch_size,
         )
         depth = self.predictor.image_depth(self.state, inputs)  # [B, H, W] metres
         for i, frame in enumerate(batch):
