@@ -252,3 +252,41 @@ def test_embodied_depth_normalisation():
     near = normalize_embodied_depth(jnp.asarray([[0.5, 1.0, np.e]]), 80.0)
     np.testing.assert_allclose(near[0, :, 0], [0.0, 0.0, 1.0 / np.log(80.0)], rtol=1e-6)
     np.testing.assert_array_equal(near[0, :, 1], [1.0, 1.0, 1.0])
+
+
+def test_decoder_embodied_prior_starts_at_the_embodied_depth():
+    def make():
+        return DepthDecoder(
+            3, (8, 8, 4, 4, 4), (0, 0, 0, 0, 0), (1, 1, 1, 1, 1), 2.66,
+            min_depth=1e-3, max_depth=80.0, initial_depth=12.0, skip_channels=None,
+            embodied_prior=True, rngs=nnx.Rngs(5),
+        )  # fmt: skip
+
+    z = jnp.asarray(RNG.normal(size=(1, 1, 2, 3)), jnp.float32)
+    prior = RNG.uniform(3.0, 70.0, size=(1, 16, 32)).astype(np.float32)
+    prior[0, 0, :3] = [0.0, np.nan, np.inf]  # invalid, invalid, sky (→ the cap)
+    fast = {"xla_backend_optimization_level": 0}
+
+    def run(z, prior):
+        decoder = make()
+        plain, plain_aux = decoder(z)
+        with_prior, prior_aux = decoder(z, None, prior)
+        return plain, plain_aux["depth_logits"], with_prior, prior_aux["depth_logits"]
+
+    plain, plain_logits, depth, logits = (
+        jax.jit(run).lower(z, prior).compile(compiler_options=fast)(z, prior)
+    )
+    # gain 1 at init: logits = head(x) + logit(prior) - initial logit.
+    initial = math.log((12.0 - 1e-3) / (80.0 - 12.0))
+    fraction = np.clip((np.nan_to_num(prior, posinf=80.0) - 1e-3) / (80.0 - 1e-3), 1e-4, 0.999)
+    offset = np.log(fraction) - np.log1p(-fraction) - initial
+    offset[0, 0, :2] = 0.0
+    np.testing.assert_allclose(logits, np.asarray(plain_logits) + offset, rtol=1e-4, atol=1e-4)
+    # The untrained head is ~constant at the initial logit, so the output ≈ the prior.
+    rel = np.abs(np.asarray(depth)[0, 1:] - prior[0, 1:]) / prior[0, 1:]
+    assert np.median(rel) < 0.05
+    # Invalid prior pixels keep the plain output; the sky pixel goes to (nearly) the cap.
+    np.testing.assert_allclose(depth[0, 0, :2], plain[0, 0, :2], rtol=1e-6)
+    assert float(depth[0, 0, 2]) > 70.0
+    with pytest.raises(ValueError, match="prior_depth"):
+        nnx.eval_shape(make)(z, None, jnp.zeros((1, 8, 8)))

@@ -162,7 +162,7 @@ def test_parameter_counts_of_presets():
         model = nnx.eval_shape(lambda n=name: DepthModel(model_config(n), rngs=nnx.Rngs(0)))
         counts[name] = count_parameters(model)
     # The numbers documented in config.py's docstring.
-    assert counts == {"tiny": 108_233, "small": 2_139_798}, counts
+    assert counts == {"tiny": 108_233, "small": 2_139_799}, counts
     # The paper's text VAE: 1024→512→256→128, twice (mean and log-variance), with biases.
     vae = nnx.eval_shape(lambda: TextVAE(1024, (512, 256), 128, rngs=nnx.Rngs(0)))
     per_mlp = 1024 * 512 + 512 + 512 * 256 + 256 + 256 * 128 + 128
@@ -338,3 +338,15 @@ def test_parameter_group_covers_every_parameter(tiny):
     assert parameter_group((jax.tree_util.DictKey("sampler"), *key_path)) == "image"
     with pytest.raises(ValueError, match="path"):
         parameter_group(("optimizer", "mu"))
+
+
+def test_small_preset_embodied_prior_only_with_the_embodied_depth_input():
+    def decoder_gain(row):
+        config = model_config("small", **ablation_switches(row))
+        return nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0))).decoder.prior_gain
+
+    # Row 1 has no embodied depth, so no prior (and no error: one preset serves every row).
+    assert decoder_gain(1) is None
+    assert decoder_gain(5).shape == ()
+    assert model_config("small").fusion_residual and not model_config("paper").fusion_residual
+    assert not model_config("paper").has_embodied_prior

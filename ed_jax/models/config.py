@@ -6,7 +6,7 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 108,233; ``small`` 2,139,798; ``paper`` 96,392,901 (the embodied-depth encoder reads
+``tiny`` 108,233; ``small`` 2,139,799; ``paper`` 96,392,901 (the embodied-depth encoder reads
 2 channels: log depth and validity).
 """
 
@@ -50,6 +50,10 @@ class ModelConfig:
         decoder_heads: MDTA heads per decoder level (1/16 first).
         decoder_skips: add encoder features to the decoder on the image branch only (the text
             branch never sees them, so the decoder weights are truly shared).
+        embodied_prior: the image branch's output logits start from the embodied depth's
+            (a learnable-gain output skip, see ``ed_jax.models.decoder``); acts only with
+            use_esd (rows without the embodied depth input have no prior), so one preset
+            serves every Table 6 row.
         use_esd: ESD, embodied scene depth as a second input with its own encoder.
         use_eff: EFF, exchanged-query cross-attention fusion (off: plain concatenation).
             Needs use_esd (there is nothing to fuse with otherwise).
@@ -80,6 +84,7 @@ class ModelConfig:
     decoder_blocks: tuple[int, ...] = (4, 8, 6, 6, 4)
     decoder_heads: tuple[int, ...] = (8, 8, 4, 2, 1)
     decoder_skips: bool = True
+    embodied_prior: bool = False
     use_esd: bool = True
     use_eff: bool = True
     use_td: bool = True
@@ -136,6 +141,11 @@ class ModelConfig:
     def uses_text(self) -> bool:
         """Whether the model has a text VAE and a text branch (TD or DD on)."""
         return self.use_td or self.use_dd
+
+    @property
+    def has_embodied_prior(self) -> bool:
+        """Whether the decoder adds the embodied prior (embodied_prior and use_esd)."""
+        return self.embodied_prior and self.use_esd
 
     @property
     def latent_grid(self) -> tuple[int, int]:
@@ -236,6 +246,11 @@ _PRESETS = {
         decoder_widths=(64, 48, 24, 8, 8),
         decoder_blocks=(1, 1, 1, 0, 0),
         decoder_heads=(4, 2, 1, 1, 1),
+        # Measured on `val` (row 5, 150 steps, batch 4; log-depth input): abs_rel 0.3695 →
+        # 0.3411 with the fusion residual → 0.2829 with the embodied prior as well (row 1,
+        # image only: 0.371). Both help a short run use the embodied depth from step one.
+        fusion_residual=True,
+        embodied_prior=True,
     ),
     # KITTI KB crop 352x1216, d=128; the dataclass defaults are the paper setting.
     "paper": dict(image_size=(352, 1216)),

@@ -13,6 +13,16 @@ Skip connections (``decoder_skips``): on the image branch the encoder features a
 and 1 are added after each upsampling through zero-initialised 1x1 convs (``skip_projections``).
 The text branch never passes skips, so every other weight is exercised by both branches and the
 sharing is real; zero initialisation makes both branches start as the same function of z.
+
+Embodied prior (``embodied_prior``, our addition, image branch only): the output logits become
+``head(x) + prior_gain · (logit(embodied depth) − initial logit)`` with the learnable scalar
+``prior_gain`` starting at 1, so the untrained image branch predicts the embodied scene depth
+and the network learns a correction to it. Why: the embodied depth reaches the output only
+through a chain of freshly initialised linear maps (depth-encoder patch embedding, a
+zero-initialised skip projection, the small-init depth head); with Adam each weight moves about
+one learning rate per step, so a short run spends most of its steps growing that chain before
+it can use the input at all. The term is an output-level skip connection: like the feature
+skips it is absent on the text branch, which keeps its ``initial_depth`` bias.
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ class DepthDecoder(nnx.Module):
         max_depth: float,
         initial_depth: float,
         skip_channels: tuple[int, ...] | None,
+        embodied_prior: bool = False,
         rngs: nnx.Rngs,
     ):
         self.latent_dim = latent_dim
@@ -83,6 +94,8 @@ class DepthDecoder(nnx.Module):
         else:
             self.skip_projections = None
         fraction = (initial_depth - min_depth) / (max_depth - min_depth)
+        self.initial_logit = math.log(fraction / (1.0 - fraction))
+        self.prior_gain = nnx.Param(jnp.ones((), jnp.float32)) if embodied_prior else None
         self.depth_head = nnx.Conv(
             widths[-1],
             1,
@@ -91,12 +104,15 @@ class DepthDecoder(nnx.Module):
             # A 10x smaller than LeCun init keeps the initial logits near the bias, so the
             # untrained net predicts ~initial_depth instead of spanning the whole range.
             kernel_init=nnx.initializers.variance_scaling(0.01, "fan_in", "truncated_normal"),
-            bias_init=nnx.initializers.constant(math.log(fraction / (1.0 - fraction))),
+            bias_init=nnx.initializers.constant(self.initial_logit),
             rngs=rngs,
         )
 
     def __call__(
-        self, z: jax.Array, skips: list[jax.Array] | None = None
+        self,
+        z: jax.Array,
+        skips: list[jax.Array] | None = None,
+        prior_depth: jax.Array | None = None,
     ) -> tuple[jax.Array, dict[str, jax.Array]]:
         """Decode a latent grid.
 
@@ -104,6 +120,8 @@ class DepthDecoder(nnx.Module):
             z: [B, h, w, d] latent (h = H/16, w = W/16).
             skips: None (text branch) or 4 encoder feature maps at 1/8, 1/4, 1/2, 1:
                 [B, 2h, 2w, C_1], …, [B, 16h, 16w, C_4] (image branch with decoder_skips).
+            prior_depth: None or [B, 16h, 16w] metres, 0 = invalid (image branch with
+                ``embodied_prior``): the embodied depth the output logits start from.
 
         Returns:
             (depth [B, 16h, 16w] metres in [min_depth, max_depth],
@@ -118,6 +136,13 @@ class DepthDecoder(nnx.Module):
                 raise ValueError(
                     f"skips must hold {len(self.skip_projections)} maps, got {len(skips)}"
                 )
+        if prior_depth is not None:
+            if self.prior_gain is None:
+                raise ValueError("prior_depth given but the decoder has no embodied prior")
+            stride = 2 ** (len(self.stages) - 1)
+            expected = (z.shape[0], z.shape[1] * stride, z.shape[2] * stride)
+            if prior_depth.shape != expected:
+                raise ValueError(f"prior_depth must be {expected}, got shape {prior_depth.shape}")
         x = self.stages[0](self.latent_projection(z))
         for level in range(1, len(self.stages)):
             x = self.upsamples[level - 1](x)
@@ -125,8 +150,22 @@ class DepthDecoder(nnx.Module):
                 x = x + self.skip_projections[level - 1](skips[level - 1])
             x = self.stages[level](x)
         logits = self.depth_head(x)[..., 0]  # [B, H, W]
+        if prior_depth is not None:
+            logits = logits + self.prior_gain[...] * self.prior_offset(prior_depth)
         depth = self.min_depth + (self.max_depth - self.min_depth) * jax.nn.sigmoid(logits)
         return depth, {"depth_logits": logits}
+
+    def prior_offset(self, prior_depth: jax.Array) -> jax.Array:
+        """logit(prior) − initial logit [B, H, W]; 0 where the prior is invalid or not finite."""
+        prior = jnp.asarray(prior_depth, jnp.float32)
+        valid = jnp.isfinite(prior) & (prior > 0.0)
+        prior = jnp.where(jnp.isposinf(prior_depth), self.max_depth, prior)
+        valid = valid | jnp.isposinf(prior_depth)
+        span = self.max_depth - self.min_depth
+        # Clip inside (0, 1) so a prior at the cap (sky = max_depth) has a finite logit.
+        fraction = jnp.clip(jnp.where(valid, prior - self.min_depth, 0.0) / span, 1e-4, 0.999)
+        offset = jnp.log(fraction) - jnp.log1p(-fraction) - self.initial_logit
+        return jnp.where(valid, offset, 0.0)
 
 
 def depth_to_logits(depth: jax.Array, min_depth: float, max_depth: float) -> jax.Array:

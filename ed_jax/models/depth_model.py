@@ -147,6 +147,7 @@ class DepthModel(nnx.Module):
             max_depth=c.max_depth,
             initial_depth=c.initial_depth,
             skip_channels=skip_channels,
+            embodied_prior=c.has_embodied_prior,
             rngs=rngs,
         )
 
@@ -240,6 +241,12 @@ class DepthModel(nnx.Module):
         aux.update(eps=eps, z=z)
         return eps, z, skips, aux
 
+    def _prior(self, embodied_depth):
+        """The decoder's embodied prior [B, H, W] metres, or None (see ``embodied_prior``)."""
+        if not self.config.has_embodied_prior:
+            return None
+        return jnp.asarray(embodied_depth, jnp.float32)
+
     def image_branch(
         self,
         rgb: jax.Array,
@@ -264,7 +271,7 @@ class DepthModel(nnx.Module):
             ``depth_logits``.
         """
         _, _, skips, aux = self._image_latent(rgb, embodied_depth, mu, sigma)
-        depth, decoder_aux = self.decoder(aux["z"], skips)
+        depth, decoder_aux = self.decoder(aux["z"], skips, self._prior(embodied_depth))
         aux.update(decoder_aux)
         return depth, aux
 
@@ -342,7 +349,11 @@ class DepthModel(nnx.Module):
             skips = [
                 jnp.broadcast_to(s[None], (k, *s.shape)).reshape(k * b, *s.shape[1:]) for s in skips
             ]
-        depth, _ = self.decoder(z, skips)
+        prior = None
+        if rgb is not None and self.config.has_embodied_prior:
+            prior = jnp.broadcast_to(embodied_depth[None], (k, *embodied_depth.shape))
+            prior = prior.reshape(k * b, *embodied_depth.shape[1:])  # [K·B, H, W]
+        depth, _ = self.decoder(z, skips, prior)
         samples = depth.reshape(k, b, *depth.shape[1:])  # [K, B, H, W]
         return DepthSamples(samples, samples.mean(axis=0), samples.std(axis=0))
 
