@@ -145,12 +145,15 @@ def _small() -> ExperimentConfig:
     # after 150 steps of batch 8 (row 5): p_text 0.5 → abs_rel 0.317, p_text 0.1 → 0.254;
     # lr 2e-3 with λ = 0.5 → 0.304; batch 4 × 300 steps, p_text 0.1 → 0.243 (in less time).
     # p_text 0.1 is also the WorDepth training script's default (alter_prob); the short run
-    # needs a far larger rate than the paper's 3e-5.
+    # needs a far larger rate than the paper's 3e-5. With the log-depth input, fusion residual
+    # and embodied prior (ed_jax.models presets), measured on `val` after 150 steps: lr 1e-3
+    # → row 5 abs_rel 0.283, row 1 0.371; lr 5e-4 → 0.262 and 0.355 (better for both);
+    # lr 2e-3 → row 5 0.401; SiLog λ = 0.5 instead of 0.85 → no gain (0.344 vs 0.341).
     return ExperimentConfig(
         name="small",
         model=model_config("small"),
         data=DataConfig(num_train=400, num_eval=64),
-        optimizer=OptimizerConfig(learning_rate=1e-3, end_learning_rate=1e-4),
+        optimizer=OptimizerConfig(learning_rate=5e-4, end_learning_rate=5e-5),
         batch_size=4,
         total_steps=300,
         p_text=0.1,
