@@ -155,7 +155,9 @@ def _small() -> ExperimentConfig:
         data=DataConfig(num_train=400, num_eval=64),
         optimizer=OptimizerConfig(learning_rate=5e-4, end_learning_rate=5e-5),
         batch_size=4,
-        total_steps=300,
+        # 450 steps (was 300) still fit the 10-minute demo; on `val`: row 5 abs_rel 0.185,
+        # row 1 0.275 (ratio 0.67) against 0.262 / 0.355 (0.74) after 150 steps.
+        total_steps=450,
         p_text=0.1,
         log_every=10,
         checkpoint_every=100,
