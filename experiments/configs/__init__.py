@@ -141,7 +141,8 @@ def _tiny() -> ExperimentConfig:
 
 
 def _small() -> ExperimentConfig:
-    # The CPU demo budget (~4 min of training per model on 2 cores). Measured on `test`
+    # The CPU demo budget (10 minutes for both models on 2 cores; 450 steps take ~3.5 min of
+    # training per model). These first choices were measured on `test` (later ones on `val`)
     # after 150 steps of batch 8 (row 5): p_text 0.5 → abs_rel 0.317, p_text 0.1 → 0.254;
     # lr 2e-3 with λ = 0.5 → 0.304; batch 4 × 300 steps, p_text 0.1 → 0.243 (in less time).
     # p_text 0.1 is also the WorDepth training script's default (alter_prob); the short run
