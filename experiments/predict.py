@@ -30,17 +30,20 @@ from experiments import cli
 def read_camera(path: pathlib.Path, camera_height: float):
     """(K [3,3], plane normal [3], offset, (H, W) or None) from a camera or calibration file."""
     from ed_jax import geometry
+    from ed_jax.embodied.plane_choice import nominal_plane
 
+    # KITTI heights are given in the rectified camera-0 frame; the plane is moved into
+    # image_02's frame (X2 = X0 + cam2_offset), as embodied_eval and the KITTI builder do.
     if path.is_dir():
         calib = geometry.read_kitti_raw_calibration(path)
-        n, h = geometry.plane_from_height_pitch_roll(camera_height)
+        n, h = nominal_plane(calib.cam2_offset, height=camera_height)
         return np.asarray(calib.K), np.asarray(n), float(h), calib.image_size
     if path.suffix.lower() == ".json":
         spec = geometry.read_camera_file(path)
         n, h = spec.plane()
         return spec.K, n, h, (spec.image_height, spec.image_width)
     calib = geometry.read_kitti_object_calibration(path)
-    n, h = geometry.plane_from_height_pitch_roll(camera_height)
+    n, h = nominal_plane(calib.cam2_offset, height=camera_height)
     return np.asarray(calib.K), np.asarray(n), float(h), calib.image_size
 
 
