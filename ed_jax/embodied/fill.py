@@ -123,6 +123,14 @@ def _bilinear_taps(fine, coarse):
     return low, high, frac
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bilinear(top, bottom, j0, j1, fx, wy):
+    """Bilinear sample between two coarse rows at taps (j0, j1) with weights (fx, wy)."""
+    a = top[j0] + (top[j1] - top[j0]) * fx
+    b = bottom[j0] + (bottom[j1] - bottom[j0]) * fx
+    return a + (b - a) * wy
+
+
 @numba.njit(cache=True, nogil=True)
 def _pull(coarse, value, weight, estimate):
     """One level down into ``estimate``: keep ``value`` in proportion to the level's known
@@ -140,9 +148,7 @@ def _pull(coarse, value, weight, estimate):
             if trust >= 1:
                 estimate[r, c] = value[r, c]
                 continue
-            a = top[j0[c]] + (top[j1[c]] - top[j0[c]]) * fx[c]
-            b = bottom[j0[c]] + (bottom[j1[c]] - bottom[j0[c]]) * fx[c]
-            up = a + (b - a) * wy
+            up = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
             estimate[r, c] = up + trust * (value[r, c] - up)
 
 
@@ -160,9 +166,7 @@ def _pull_level0(coarse, depth, holes, out):
             if not holes[r, c]:
                 out[r, c] = depth[r, c]
                 continue
-            a = top[j0[c]] + (top[j1[c]] - top[j0[c]]) * fx[c]
-            b = bottom[j0[c]] + (bottom[j1[c]] - bottom[j0[c]]) * fx[c]
-            out[r, c] = a + (b - a) * wy
+            out[r, c] = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
 
 
 # Pyramid buffers are reused per thread and image size: freshly allocated arrays cost a page
