@@ -48,8 +48,12 @@ class SyntheticRoadsConfig(tfds.core.BuilderConfig):
 class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
     """Procedural road scenes with exact depth, labels, instances, camera and ground plane."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "First release."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "First release.",
+        "1.1.0": "Cars parked in the camera's own lane stand >= 7 m ahead (they could surround"
+        " the camera).",
+    }
     BUILDER_CONFIGS = [
         SyntheticRoadsConfig(name="default", description="96 x 320, the CPU training size."),
         SyntheticRoadsConfig(

@@ -315,6 +315,10 @@ _FACADE_COLORS = np.array(
 _SINK_SIDE = 1.0
 _SINK_BACKDROP = 6.0
 
+# Half the width of the camera's own vehicle plus a margin (m): nothing is placed inside
+# the lateral corridor |s| < EGO_HALF_WIDTH closer than a car ahead in the camera's lane.
+EGO_HALF_WIDTH = 1.2
+
 
 def _jitter_color(rng, base, amount=0.06):
     return np.clip(base + rng.normal(0.0, amount, 3), 0.02, 0.98)
@@ -520,6 +524,11 @@ def _place_vehicles(rng, placer: _Placer, ground: GroundLayout, config: SceneCon
         else:
             s = curb - side * (width / 2 + 0.3)
         a = rng.uniform(-8.0, 10.0)
+        if abs(s) - width / 2 < EGO_HALF_WIDTH:
+            # Parked on the road in the camera's own lane: never beside or around the camera
+            # (cars at ~1 m that cover half the image, or boxes that contain the camera);
+            # the first one stands ahead, like a moving car in that lane.
+            a = max(a, 7.0)
         while a < 60.0:
             if rng.random() < 0.7:
                 size = (width, rng.uniform(1.35, 1.6), rng.uniform(3.8, 4.8))

@@ -12,7 +12,7 @@ from data_pipelines.synthetic_scene import SceneConfig
 def test_data_source_builds_and_reads_the_tiny_config(tmp_path):
     source = tfds.data_source("synthetic_roads/tiny", split="test_shifted", data_dir=tmp_path)
     assert len(source) == 4
-    assert list((tmp_path / "synthetic_roads" / "tiny" / "1.0.0").glob("*.array_record*"))
+    assert list((tmp_path / "synthetic_roads" / "tiny" / "1.1.0").glob("*.array_record*"))
     stored = source[2]
     assert stored["index"] == 2
     fresh = generate_example(2, split="test_shifted", config=SceneConfig(image_size=(48, 160)))

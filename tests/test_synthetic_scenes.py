@@ -18,8 +18,12 @@ from data_pipelines.synthetic_scene import (
     KITTI_FX,
     KITTI_FY,
     KITTI_IMAGE_SIZE,
+    EGO_HALF_WIDTH,
+    LABEL_BUS,
+    LABEL_CAR,
     LABEL_ROAD,
     LABEL_SKY,
+    LABEL_TRUCK,
     SceneConfig,
     sample_scene,
     split_seed,
@@ -269,3 +273,22 @@ def test_no_primitive_stands_on_the_camera():
                     abs(local[0]) >= primitive.half_size[0] + 0.99
                     or abs(local[1]) >= primitive.half_size[2] + 0.99
                 )
+
+
+def test_vehicles_in_the_camera_lane_stand_ahead_of_it():
+    # Parked cars once stood beside the camera inside its own lane (a car at ~1 m covering
+    # half the image); every vehicle overlapping the camera's corridor must be >= 7 m ahead.
+    config = SceneConfig(image_size=(16, 48))
+    in_corridor = 0
+    for index in range(300):
+        scene, _ = _scene(index, config)
+        cos, sin = math.cos(scene.ground.road_yaw), math.sin(scene.ground.road_yaw)
+        for primitive in scene.primitives:
+            if primitive.label not in (LABEL_CAR, LABEL_TRUCK, LABEL_BUS):
+                continue
+            x, z = primitive.centre[0], primitive.centre[2]
+            lateral, along = x * cos - z * sin, x * sin + z * cos
+            if abs(lateral) - primitive.half_size[0] < EGO_HALF_WIDTH:
+                in_corridor += 1
+                assert along - primitive.half_size[2] > 6.8, (index, lateral, along)
+    assert in_corridor > 20  # the check saw cars in the camera's lane

@@ -58,7 +58,7 @@ def synthetic_split(
 
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
     key = _digest(
-        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 1}
+        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 2}
     )
     path = cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
     if path.is_file():
