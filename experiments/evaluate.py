@@ -1,13 +1,18 @@
 """Evaluate a run: ``python -m experiments.evaluate --workdir DIR [--split S] --out m.json``.
 
-Synthetic roads (default)::
+The run's own data set (default; synthetic roads or KITTI Eigen, from ``DIR/config.json``)::
 
     python -m experiments.evaluate --workdir DIR [--split test|test_shifted|val] --out m.json
 
 Rebuilds the model from ``DIR/config.json``, restores the newest checkpoint and
 computes the metrics of the run's protocol (``data.eval_protocol``) on the
 split. The output JSON records the protocol (crop, Garg variant, depth range),
-the checkpoint step and the number of images.
+the checkpoint step and the number of images. A KITTI run (``data.dataset=kitti_eigen``)
+is scored on its prepared TFDS data set (splits ``test``, default, and ``train``; no
+``test_shifted``): frames are cut to the KB crop and resized to the model's input as in
+training, and the prediction is resized back to the crop and pasted into the full-resolution
+ground truth (``experiments.train.evaluate_kitti``); the JSON also records which ground truth
+was scored (annotated maps; frames with only a raw scan are counted, not scored).
 
 DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
 
@@ -45,7 +50,9 @@ import numpy as np
 from experiments import cli
 from experiments.configs import config_from_dict
 
-DATASETS = ("synthetic", "ddad")
+DATASETS = ("synthetic", "kitti_eigen", "ddad")
+#: ``--dataset`` names of the data sets a run can be trained on (config ``data.dataset``).
+TRAINED_DATASETS = {"synthetic_roads": "synthetic", "kitti_eigen": "kitti_eigen"}
 #: Splits of the built-in synthetic roads that ``--split`` accepts (default: test).
 SYNTHETIC_SPLITS = ("test", "test_shifted", "val")
 #: Default DDAD split.
@@ -80,15 +87,41 @@ def load_trained(workdir: pathlib.Path):
 
 
 def evaluate_workdir(workdir, split: str = "test") -> dict:
-    """Metrics of the newest checkpoint of ``workdir`` on ``split``."""
+    """Metrics of the newest checkpoint of ``workdir`` on ``split`` of the run's data set."""
     from experiments.train import evaluate_arrays, load_split, make_featurizer
 
     if split not in ("train", "val", "test", "test_shifted"):
         raise ValueError(f"split must be train, val, test or test_shifted, got {split!r}")
     workdir = pathlib.Path(workdir)
+    if read_run_config(workdir).data.dataset == "kitti_eigen":
+        return evaluate_kitti_workdir(workdir, split)
     run, state, config = load_trained(workdir)
     arrays = load_split(config, split, make_featurizer(config))
     result, _ = evaluate_arrays(run, state, arrays)
+    result["split"] = split
+    result["step"] = int(state.step)
+    result["workdir"] = str(workdir)
+    return result
+
+
+def evaluate_kitti_workdir(workdir, split: str = "test") -> dict:
+    """KITTI Eigen metrics of the newest checkpoint of a run trained on ``kitti_eigen``.
+
+    Returns:
+      ``experiments.train.evaluate_kitti``'s result plus "split", "step" and "workdir".
+
+    Raises:
+      ValueError: ``split`` is not a kitti_eigen split (train, test), or the data set lacks
+        it or a field the model reads (checked before the checkpoint is restored).
+    """
+    from ed_jax.train import kitti_source
+    from experiments.train import evaluate_kitti, load_kitti, make_featurizer
+
+    workdir = pathlib.Path(workdir)
+    config = read_run_config(workdir)
+    kitti_source.check_dataset(config.data, config.model, (split,))
+    run, state, config = load_trained(workdir)
+    result, _, _ = evaluate_kitti(run, state, load_kitti(config, split, make_featurizer(config)))
     result["split"] = split
     result["step"] = int(state.step)
     result["workdir"] = str(workdir)
@@ -363,12 +396,17 @@ _DDAD_ONLY = (
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", required=True)
-    parser.add_argument("--dataset", default="synthetic", choices=DATASETS)
+    parser.add_argument(
+        "--dataset",
+        default=None,
+        choices=DATASETS,
+        help="default: the run's own data set (synthetic or kitti_eigen, from config.json)",
+    )
     parser.add_argument(
         "--split",
         default=None,
-        help=f"synthetic: one of {', '.join(SYNTHETIC_SPLITS)} (default test); "
-        f"ddad: a split of the DGP JSON (default {DDAD_DEFAULT_SPLIT})",
+        help=f"synthetic: one of {', '.join(SYNTHETIC_SPLITS)} (default test); kitti_eigen: "
+        f"test (default) or train; ddad: a split of the DGP JSON (default {DDAD_DEFAULT_SPLIT})",
     )
     parser.add_argument("--out", default="metrics.json", help="output JSON path")
     ddad = parser.add_argument_group("DDAD (--dataset ddad)")
@@ -382,22 +420,43 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     out = pathlib.Path(args.out)
-    if args.dataset == "synthetic":
+    dataset = args.dataset
+    if dataset != "ddad":
         given = [
             f"--{name.replace('_', '-')}" for name in _DDAD_ONLY if getattr(args, name) is not None
         ]
         if given:
             raise ValueError(
                 f"{', '.join(given)} only apply to --dataset ddad, got them with "
-                "--dataset synthetic"
+                f"--dataset {dataset or 'synthetic'}"
             )
+        # The run's own data set: its config says which one (and where KITTI was built).
+        trained = TRAINED_DATASETS[read_run_config(args.workdir).data.dataset]
+        if dataset is not None and dataset != trained:
+            raise ValueError(
+                f"--dataset {dataset} does not match the run: {args.workdir!r} was trained on "
+                f"{trained}; leave --dataset out (or pass --dataset {trained} or ddad)"
+            )
+        dataset = trained
+    if dataset in ("synthetic", "kitti_eigen"):
         split = args.split or "test"
-        if split not in SYNTHETIC_SPLITS:
-            parser.error(
-                f"argument --split: invalid choice: {split!r} (choose from "
-                f"{', '.join(repr(s) for s in SYNTHETIC_SPLITS)})"
-            )
-        result = evaluate_workdir(args.workdir, split)
+        if dataset == "kitti_eigen":
+            from ed_jax.train.kitti_source import KITTI_SPLITS
+
+            if split not in KITTI_SPLITS:
+                raise ValueError(
+                    f"--split {split!r} is not a split of kitti_eigen, the run's data set "
+                    f"(choose from {', '.join(KITTI_SPLITS)}; test_shifted and val exist only "
+                    "for synthetic_roads)"
+                )
+            result = evaluate_kitti_workdir(args.workdir, split)
+        else:
+            if split not in SYNTHETIC_SPLITS:
+                parser.error(
+                    f"argument --split: invalid choice: {split!r} (choose from "
+                    f"{', '.join(repr(s) for s in SYNTHETIC_SPLITS)})"
+                )
+            result = evaluate_workdir(args.workdir, split)
     else:
         if args.ddad_root is None:
             raise ValueError("--ddad-root is required with --dataset ddad, got none")
@@ -415,7 +474,7 @@ def main(argv=None) -> int:
         )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    if args.dataset == "synthetic":
+    if dataset in ("synthetic", "kitti_eigen"):
         metrics = result["metrics"]
         print(
             f"{split} (step {result['step']}, {result['num_images']} images, "

@@ -1,5 +1,9 @@
 """Train one configuration: ``python -m experiments.train --config NAME --workdir DIR [--set k=v]``.
 
+Data: ``data.dataset=synthetic_roads`` (built in, rendered into memory once and cached) or
+``kitti_eigen`` (a prepared TFDS data set, ``data.data_dir`` / ``data.tfds_config``, streamed
+through the grain input pipeline; evaluated on its ``test`` split with ``data.eval_protocol``).
+
 The work directory receives ``config.json``, ``metrics.jsonl``, TensorBoard event files
 (``tensorboard/``), orbax checkpoints (``checkpoints/``), the final evaluation
 (``final_metrics.json``) and figures (``figures/``). Rerunning the same command on a
@@ -23,6 +27,13 @@ from experiments import cli
 from experiments.configs import ExperimentConfig, get_config, parse_assignments, to_dict
 
 EVAL_SPLITS = ("test", "test_shifted")
+#: Evaluation splits of KITTI Eigen (the builder has train and test only).
+KITTI_EVAL_SPLITS = ("test",)
+
+
+def eval_splits_for(config: ExperimentConfig) -> tuple[str, ...]:
+    """The splits a run is evaluated on after training: those its data set has."""
+    return KITTI_EVAL_SPLITS if config.data.dataset == "kitti_eigen" else EVAL_SPLITS
 
 
 def enable_compilation_cache(cache_dir: pathlib.Path | None = None) -> None:
@@ -40,8 +51,8 @@ def load_split(config: ExperimentConfig, split: str, featurizer) -> dict:
 
     if config.data.dataset != "synthetic_roads":
         raise ValueError(
-            f"experiments.train reads dataset 'synthetic_roads' in memory; {config.data.dataset!r}"
-            " needs the TFDS input pipeline (data_pipelines.make_input_pipeline)"
+            f"load_split reads dataset 'synthetic_roads' in memory; {config.data.dataset!r} is "
+            "streamed from TFDS (load_kitti, ed_jax.train.kitti_source)"
         )
     n = config.data.num_train if split == "train" else config.data.num_eval
     arrays = data_sources.synthetic_split(
@@ -57,6 +68,19 @@ def load_split(config: ExperimentConfig, split: str, featurizer) -> dict:
         featurizer=featurizer,
         use_caption=config.model.use_td,
         use_depth=config.model.use_dd,
+        cache_dir=config.data.cache_dir or None,
+    )
+
+
+def load_kitti(config: ExperimentConfig, split: str, featurizer):
+    """``split`` of the configured kitti_eigen data set with its text features (``KittiSplit``)."""
+    from ed_jax.train import kitti_source
+
+    return kitti_source.load_kitti_split(
+        config.data,
+        config.model,
+        split,
+        featurizer=featurizer,
         cache_dir=config.data.cache_dir or None,
     )
 
@@ -128,6 +152,80 @@ def evaluate_arrays(run: Run, state, arrays: dict) -> tuple[dict, np.ndarray]:
     return result, preds
 
 
+def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
+    """Scores the image branch on a KITTI split with the run's protocol.
+
+    Each scored frame (:func:`ed_jax.train.kitti_source.scored_indices`) is cut to the KB crop
+    and resized to ``model.image_size`` as in training; the prediction [h, w] is resized
+    bilinearly back to the 352×1216 crop, and the protocol pastes it into the full-resolution
+    ground truth (Garg "full" variant) or cuts the ground truth to the crop ("kb" variant).
+
+    Args:
+      run, state: the trained run.
+      split: a ``KittiSplit`` (:func:`load_kitti`).
+      figure_examples: how many of the first scored frames to return for figures.
+
+    Returns:
+      (result dict with dataset, protocol, num_images, metrics, ground_truth and input,
+      figure arrays {image uint8, depth, embodied_depth [k, h, w] (+ text_feature)},
+      figure predictions [k, h, w] metres).
+    """
+    from ed_jax.eval import crops, protocols
+    from ed_jax.eval.inference import Predictor
+    from ed_jax.eval.metrics import MetricAverager
+    from ed_jax.train import kitti_source
+
+    config = run.config
+    protocol = protocols.get_protocol(config.data.eval_protocol)
+    indices, gt_kind = kitti_source.scored_indices(split)
+    if not indices:
+        raise ValueError(f"{split.name} has no frame with ground truth to score")
+    examples = kitti_source.KittiExamples(split, config.model.image_size, full_depth=True)
+    batch_size = min(8, len(indices))
+    predictor = Predictor(run.graphdef, batch_size=batch_size)
+    keys = ["image", "depth", "embodied_depth"] + (
+        ["text_feature"] if config.model.uses_text else []
+    )
+    averager = MetricAverager()
+    figure_arrays: dict[str, list] = {k: [] for k in keys}
+    figure_preds = []
+    for start in range(0, len(indices), batch_size):
+        items = [examples[i] for i in indices[start : start + batch_size]]
+        arrays = {k: np.stack([item[k] for item in items]) for k in keys}
+        preds = predictor.image_depth(state, arrays)  # [b, h, w] metres
+        kb_preds = [protocols.resize_depth(p, *crops.KB_CROP_HW) for p in preds]
+        protocols.evaluate_batch(
+            protocol, kb_preds, [item["depth_full"] for item in items], averager
+        )
+        for i in range(min(len(items), figure_examples - len(figure_preds))):
+            for k in keys:
+                figure_arrays[k].append(arrays[k][i])
+            figure_preds.append(preds[i])
+    result = {
+        "dataset": "kitti_eigen",
+        "data_set": split.name,
+        "protocol": protocol.describe(),
+        "num_images": averager.count,
+        "metrics": averager.result(),
+        "ground_truth": {
+            "source": gt_kind,
+            "scored": len(indices),
+            "not_scored": len(split) - len(indices),
+            "resolution": "full (prediction resized to the KB crop, pasted into the frame)",
+        },
+        "input": {
+            "image_size": list(config.model.image_size),
+            "crop": "kb (bottom 352 rows, centred 1216 columns)",
+            "resize": "none"
+            if tuple(config.model.image_size) == crops.KB_CROP_HW
+            else "KB crop resized to image_size (cv2.INTER_AREA)",
+        },
+    }
+    if not figure_preds:
+        return result, {}, np.zeros((0, *config.model.image_size), np.float32)
+    return result, {k: np.stack(v) for k, v in figure_arrays.items()}, np.stack(figure_preds)
+
+
 def write_figure(run: Run, state, arrays: dict, preds: np.ndarray, path: pathlib.Path, title: str):
     from ed_jax.eval.figures import save_result_figure
     from ed_jax.eval.inference import Predictor, has_text
@@ -172,12 +270,21 @@ def run_experiment(
     config: ExperimentConfig,
     workdir,
     *,
-    eval_splits=EVAL_SPLITS,
+    eval_splits=None,
     progress: bool = True,
     figures: bool = True,
     log=print,
 ) -> dict:
     """Trains (or resumes) ``config`` in ``workdir``, then evaluates and draws figures.
+
+    Args:
+      config: the run.
+      workdir: run directory (resumed when it holds a checkpoint).
+      eval_splits: splits evaluated after training (None: :func:`eval_splits_for`, i.e.
+        test and test_shifted on synthetic roads, test on KITTI).
+      progress: tqdm bar.
+      figures: draw one figure per evaluated split.
+      log: where progress lines go.
 
     Returns:
       {"config": ..., "train": loop summary, "<split>": metrics result per split,
@@ -189,6 +296,14 @@ def run_experiment(
     from ed_jax.train.step_choice import StepChooser
 
     began = time.perf_counter()
+    kitti = config.data.dataset == "kitti_eigen"
+    eval_splits = eval_splits_for(config) if eval_splits is None else tuple(eval_splits)
+    if kitti:
+        from ed_jax.train import kitti_source
+
+        # Every data problem (split names, a missing field, an unbuilt data set) is found
+        # before the text encoder is built and anything is written.
+        kitti_source.check_dataset(config.data, config.model, ("train", *eval_splits))
     workdir = pathlib.Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     config_dict = to_dict(config)
@@ -199,10 +314,36 @@ def run_experiment(
 
     featurizer = make_featurizer(config)
     t = time.perf_counter()
-    train = load_split(config, "train", featurizer)
-    log(f"data: {len(train['image'])} training examples ready in {time.perf_counter() - t:.1f} s")
-    keys = ["image", "depth", "embodied_depth"] + (["text_feature"] if featurizer else [])
-    batches = ArrayBatchIterator({k: train[k] for k in keys}, config.batch_size, seed=config.seed)
+    if kitti:
+        processes = jax.process_count()
+        if config.batch_size % processes:
+            raise ValueError(
+                f"batch_size {config.batch_size} must be divisible by the {processes} processes"
+            )
+        train_split = load_kitti(config, "train", featurizer)
+        # Each process reads its own shard; the loop assembles the global batch from them.
+        batches = kitti_source.make_train_batches(
+            train_split,
+            image_size=config.model.image_size,
+            batch_size=config.batch_size // processes,
+            seed=config.seed,
+            shard_index=jax.process_index(),
+            shard_count=processes,
+        )
+        log(
+            f"data: {len(train_split)} training examples of {train_split.name} ready in "
+            f"{time.perf_counter() - t:.1f} s"
+        )
+    else:
+        train = load_split(config, "train", featurizer)
+        log(
+            f"data: {len(train['image'])} training examples ready in "
+            f"{time.perf_counter() - t:.1f} s"
+        )
+        keys = ["image", "depth", "embodied_depth"] + (["text_feature"] if featurizer else [])
+        batches = ArrayBatchIterator(
+            {k: train[k] for k in keys}, config.batch_size, seed=config.seed
+        )
     run = Run(config)
     checkpointer = run.checkpointer(workdir)
     try:
@@ -223,8 +364,16 @@ def run_experiment(
         checkpointer.close()
     out = {"config": config_dict, "train": summary, "figures": []}
     for split in eval_splits:
-        arrays = load_split(config, split, featurizer)
-        result, preds = evaluate_arrays(run, state, arrays)
+        if kitti:
+            result, arrays, preds = evaluate_kitti(
+                run,
+                state,
+                load_kitti(config, split, featurizer),
+                figure_examples=config.figure_examples if figures else 0,
+            )
+        else:
+            arrays = load_split(config, split, featurizer)
+            result, preds = evaluate_arrays(run, state, arrays)
         result["split"] = split
         result["step"] = int(jax.device_get(state.step))
         out[split] = result
@@ -279,7 +428,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         parser.error(str(e))
     out = run_experiment(config, args.workdir, progress=not args.no_progress)
-    rows = [(split, out[split]["metrics"]) for split in EVAL_SPLITS if split in out]
+    rows = [(split, out[split]["metrics"]) for split in eval_splits_for(config) if split in out]
     print(format_metrics_table(rows))
     for path in out["figures"]:
         print(f"figure: {path}")

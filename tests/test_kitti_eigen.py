@@ -27,6 +27,11 @@ def _link(source, target):
 @pytest.fixture
 def manual_dir(kitti_samples, tmp_path):
     """raw/ with per-file links, one annotated map, label maps; the split lists 4 frames."""
+    return make_manual_dir(kitti_samples, tmp_path)
+
+
+def make_manual_dir(kitti_samples, tmp_path):
+    """(root, split file) of the miniature manual folder (also used by test_train_kitti.py)."""
     raw = kitti_samples / "raw" / DATE
     root = tmp_path / "kitti"
     for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):

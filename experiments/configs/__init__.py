@@ -34,9 +34,14 @@ class DataConfig:
       num_train: synthetic training examples (rendered once, then cached).
       num_eval: synthetic examples per evaluation split (test, test_shifted, val).
       seed: synthetic data seed.
-      data_dir: TFDS data directory (KITTI).
+      data_dir: TFDS data directory (KITTI); "" = TFDS's default (``~/tensorflow_datasets``).
       cache_dir: folder for rendered arrays and text-feature caches; "" = ``~/.cache/ed_jax``.
-      eval_protocol: name in ``ed_jax.eval.protocols.PROTOCOLS``.
+      eval_protocol: name in ``ed_jax.eval.protocols.PROTOCOLS`` (KITTI: one of the
+        ``kitti_eigen_*`` protocols).
+      tfds_config: builder config of the prepared ``kitti_eigen`` data set in ``data_dir``
+        ("with_text": labels, captions, embodied depth and depth text, what the full model
+        reads; "default": image, depth and camera only, enough for Table 6 row 1; or the
+        name of a custom ``KittiEigenConfig``).
     """
 
     dataset: str = "synthetic_roads"
@@ -46,11 +51,24 @@ class DataConfig:
     data_dir: str = ""
     cache_dir: str = ""
     eval_protocol: str = "synthetic_roads"
+    tfds_config: str = "with_text"
 
     def __post_init__(self):
         if self.dataset not in ("synthetic_roads", "kitti_eigen"):
             raise ValueError(
                 f"dataset must be 'synthetic_roads' or 'kitti_eigen', got {self.dataset!r}"
+            )
+        # A KITTI number scored without the Garg/Eigen crop would not be comparable with any
+        # published one, so the protocol must be one of KITTI's.
+        if self.dataset == "kitti_eigen" and not self.eval_protocol.startswith("kitti_eigen"):
+            raise ValueError(
+                "eval_protocol must be a KITTI protocol (kitti_eigen_garg_full, "
+                "kitti_eigen_garg_kb or kitti_eigen_eigen_crop) with dataset 'kitti_eigen', "
+                f"got {self.eval_protocol!r}"
+            )
+        if not self.tfds_config:
+            raise ValueError(
+                f"tfds_config must name a kitti_eigen config, got {self.tfds_config!r}"
             )
         if self.num_train < 1 or self.num_eval < 1:
             raise ValueError(

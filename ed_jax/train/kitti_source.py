@@ -1,0 +1,463 @@
+"""KITTI Eigen for training and evaluation: the TFDS ``kitti_eigen`` data set at the model's size.
+
+The trainer reads a prepared ``kitti_eigen`` data set (``data_pipelines/kitti_eigen.py``, built
+once from the manual download with the derived fields stored) through the grain input pipeline:
+
+    TFDS source ─► KittiExamples (decode, KB crop 352×1216, resize to model.image_size,
+                   text feature attached by example index)
+                ─► make_input_pipeline (shuffle, horizontal flip that mirrors cx and the
+                   plane normal, colour jitter, fixed batches, JSON iterator state)
+                ─► KittiBatches (the keys the train steps read; state checked on resume)
+
+Input size: every frame is cut to the KITTI benchmark (KB) crop, the convention of BTS,
+NeWCRFs and WorDepth, and the crop is resized to ``model.image_size`` (area averaging for the
+image and the dense embodied depth, a mean over the valid points of each cell for the sparse
+ground truth, K rescaled). At the paper's 352×1216 nothing is resized; smaller sizes (the CPU
+presets) see the whole crop at a lower resolution, in training and at evaluation alike, so the
+scale of the scene is the same in both. Evaluation predicts at ``model.image_size``, resizes
+the prediction back to the KB crop and lets the protocol paste it into the full-resolution
+ground truth (``ed_jax.eval.protocols.prepare_pair``).
+
+Text: as the paper does, the combined text of each example (stored caption and depth sentences,
+switched by TD / DD, ``data_sources.combined_texts``) is encoded once with the frozen text
+encoder and cached (``ed_jax.text.cache_text_features``); examples carry their feature by index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+
+#: Splits of the kitti_eigen builder (the Eigen lists: 23,158 train, 697 test lines).
+KITTI_SPLITS = ("train", "test")
+
+#: Stored field → the builder option (``KittiEigenConfig``) that adds it.
+FIELD_OPTIONS = {
+    "embodied_depth": "with_derived=True (with with_labels=True; the 'with_text' config has it)",
+    "depth_text": "with_derived=True (with with_labels=True; the 'with_text' config has it)",
+    "caption": "captions='captioner' or captions='files' (the 'with_text' config has 'captioner')",
+}
+
+# Encoded features the trainer never reads: left undecoded (a PNG decode each is the main cost).
+_UNUSED_IMAGES = ("labels",)
+# Image-like features skipped when only the texts are read.
+_IMAGE_FEATURES = ("image", "depth", "labels", "embodied_depth")
+
+
+def needed_fields(model_config) -> tuple[str, ...]:
+    """Stored fields the model reads besides image and depth (ESD, TD, DD switches)."""
+    fields = []
+    if model_config.use_esd:
+        fields.append("embodied_depth")
+    if model_config.use_td:
+        fields.append("caption")
+    if model_config.use_dd:
+        fields.append("depth_text")
+    return tuple(fields)
+
+
+def check_fields(available, model_config, *, name: str) -> None:
+    """Raises one ValueError listing every needed field missing from the data set ``name``."""
+    missing = [field for field in needed_fields(model_config) if field not in available]
+    if missing:
+        options = "; ".join(f"{field}: {FIELD_OPTIONS[field]}" for field in missing)
+        raise ValueError(
+            f"data set {name} lacks the field(s) {missing} that the model reads (use_esd="
+            f"{model_config.use_esd}, use_td={model_config.use_td}, use_dd={model_config.use_dd}); "
+            f"rebuild it with {options}, e.g. --set data.tfds_config=with_text"
+        )
+
+
+def open_builder(data_dir: str, tfds_config: str):
+    """The prepared ``kitti_eigen/<tfds_config>`` builder in ``data_dir`` ("" = TFDS default).
+
+    Raises:
+      ValueError: if that data set has not been built there.
+    """
+    import tensorflow_datasets as tfds
+
+    import data_pipelines  # noqa: F401  (registers kitti_eigen)
+
+    name = f"kitti_eigen/{tfds_config}"
+    where = data_dir or "the default TFDS data_dir"
+    how = (
+        "build it first: tfds.builder('kitti_eigen', config=..., data_dir=...)"
+        ".download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=ROOT)); "
+        "see README, KITTI Eigen"
+    )
+    try:
+        builder = tfds.builder(name, data_dir=data_dir or None)
+    except ValueError as error:  # a custom config name that was never built there
+        raise ValueError(
+            f"data.tfds_config {tfds_config!r}: no data set {name} in {where} ({error}); {how}"
+        ) from None
+    if not builder.is_prepared():
+        raise ValueError(f"data set {name} is not prepared in {where} (data.data_dir); {how}")
+    return builder
+
+
+def check_split_name(split: str) -> None:
+    """Raises a ValueError unless ``split`` is one of :data:`KITTI_SPLITS`."""
+    if split not in KITTI_SPLITS:
+        raise ValueError(
+            f"split must be one of {', '.join(KITTI_SPLITS)} for dataset 'kitti_eigen', got "
+            f"{split!r}"
+            + (" (test_shifted exists only for synthetic_roads)" if split == "test_shifted" else "")
+        )
+
+
+def check_dataset(data_config, model_config, splits) -> object:
+    """Opens the configured data set and checks its fields and ``splits`` (before any work).
+
+    Returns:
+      The prepared builder.
+
+    Raises:
+      ValueError: a split name that kitti_eigen does not have, the data set not built, a field
+        the model needs missing (one error for all of them), or a split not built.
+    """
+    for split in splits:
+        check_split_name(split)
+    builder = open_builder(data_config.data_dir, data_config.tfds_config)
+    label = f"kitti_eigen/{data_config.tfds_config}"
+    check_fields(tuple(builder.info.features.keys()), model_config, name=label)
+    for split in splits:
+        if split not in builder.info.splits:
+            raise ValueError(
+                f"split {split!r} is not in {label} (it has {sorted(builder.info.splits)}); "
+                "build it with that split's list (KittiEigenConfig.split_files)"
+            )
+    return builder
+
+
+def _text(value) -> str:
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)
+
+
+@dataclasses.dataclass
+class KittiSplit:
+    """One split of a prepared ``kitti_eigen`` data set with its per-example text features.
+
+    Attributes:
+      name: "kitti_eigen/<config>:<split>" (for messages and cache keys).
+      split: "train" or "test".
+      source: TFDS data source (random access; label maps left encoded).
+      fields: the stored feature names.
+      image_paths: [N] example ids (the image path of each Eigen line).
+      depth_sources: [N] where each depth map came from ("annotated", "velodyne_raw",
+        "velodyne_projected" or "none"; the builder's ``depth_source``).
+      texts: [N] combined texts (None for models without text).
+      text_features: [N, F] float32 frozen-encoder features (None for models without text).
+    """
+
+    name: str
+    split: str
+    source: object
+    fields: tuple[str, ...]
+    image_paths: list[str]
+    depth_sources: list[str]
+    texts: list[str] | None = None
+    text_features: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+
+def load_kitti_split(
+    data_config, model_config, split: str, *, featurizer=None, cache_dir=None
+) -> KittiSplit:
+    """Opens ``split`` of the configured ``kitti_eigen`` data set and encodes its texts once.
+
+    Args:
+      data_config: ``DataConfig`` (``data_dir``, ``tfds_config``).
+      model_config: ``ModelConfig`` (the ESD / TD / DD switches decide the needed fields).
+      split: "train" or "test".
+      featurizer: the frozen ``TextFeaturizer`` (required for models with text).
+      cache_dir: text-feature cache folder (None: ``data_sources.default_cache_dir()``).
+
+    Raises:
+      ValueError: unknown split, data set not built, a needed field missing (one error naming
+        every missing field and the builder option that adds it), or no featurizer for text.
+    """
+    import tensorflow_datasets as tfds
+
+    from ed_jax.train.data_sources import _digest, combined_texts, default_cache_dir
+
+    builder = check_dataset(data_config, model_config, (split,))
+    label = f"kitti_eigen/{data_config.tfds_config}"
+    fields = tuple(builder.info.features.keys())
+    skip = {k: tfds.decode.SkipDecoding() for k in _UNUSED_IMAGES if k in fields}
+    source = builder.as_data_source(split=split, decoders=skip or None)
+    if len(source) < 1:
+        raise ValueError(f"split {split!r} of {label} holds no examples")
+    # Texts and ids without decoding a single image (the TFDS features decode lazily per key).
+    text_source = builder.as_data_source(
+        split=split,
+        decoders={k: tfds.decode.SkipDecoding() for k in _IMAGE_FEATURES if k in fields},
+    )
+    records = [text_source[i] for i in range(len(text_source))]
+    image_paths = [_text(r["image_path"]) for r in records]
+    out = KittiSplit(
+        name=f"{label}:{split}",
+        split=split,
+        source=source,
+        fields=fields,
+        image_paths=image_paths,
+        depth_sources=[_text(r["depth_source"]) for r in records],
+    )
+    if not model_config.uses_text:
+        return out
+    if featurizer is None:
+        raise ValueError(
+            "featurizer is required for a model with text (use_td or use_dd), got None"
+        )
+    # Fields switched off need not be stored: they enter T_combined as "".
+    arrays = {
+        key: [_text(r[key]) if key in r else "" for r in records]
+        for key in ("caption", "depth_text")
+    }
+    texts = combined_texts(
+        arrays,
+        use_caption=model_config.use_td,
+        use_depth=model_config.use_dd,
+        tokenizer=featurizer.tokenizer,
+    )
+    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
+    digest = _digest(
+        {
+            "dataset": label,
+            "split": split,
+            "texts": texts[:3],
+            "n": len(texts),
+            "td": model_config.use_td,
+            "dd": model_config.use_dd,
+            "preset": featurizer.settings.preset,
+        }
+    )
+    keys = [f"{label}/{split}/{path}" for path in image_paths]
+    out.texts = texts
+    out.text_features = featurizer.features(keys, texts, cache_dir / f"text_kitti_{digest}.npz")
+    return out
+
+
+def resize_sparse_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Downsamples sparse depth: each output cell is the mean of the valid points it covers.
+
+    Bilinear or area resizing would mix the zeros of missing LiDAR points into the depths, and
+    nearest sampling would drop most points; a valid-mean keeps every value a real depth.
+
+    Args:
+      depth: [H, W] metres, 0 = invalid.
+      size: (h, w) with h <= H and w <= W.
+
+    Returns:
+      [h, w] float32 metres, 0 where the cell holds no valid point.
+    """
+    depth = np.asarray(depth, np.float32)
+    height, width = depth.shape
+    h, w = size
+    if (h, w) == (height, width):
+        return depth
+    if not (1 <= h <= height and 1 <= w <= width):
+        raise ValueError(f"size must be within the depth's {(height, width)}, got {size}")
+    rows = (np.arange(h) * height) // h  # first source row of each output row
+    cols = (np.arange(w) * width) // w
+    valid = depth > 0
+    total = np.add.reduceat(
+        np.add.reduceat(np.where(valid, depth, 0).astype(np.float64), rows, 0), cols, 1
+    )
+    count = np.add.reduceat(np.add.reduceat(valid.astype(np.int32), rows, 0), cols, 1)
+    return np.where(count > 0, total / np.maximum(count, 1), 0).astype(np.float32)
+
+
+def model_input(example: dict, image_size: tuple[int, int]) -> dict:
+    """One normalised KITTI example → KB crop resized to ``image_size``.
+
+    Args:
+      example: ``normalize_example`` output with image uint8 [H, W, 3], depth [H, W] metres,
+        K [3, 3], plane_normal [3], plane_offset [] and optionally embodied_depth [H, W].
+      image_size: (h, w) of the model.
+
+    Returns:
+      {"image": uint8 [h, w, 3], "depth": float32 [h, w] metres (0 = invalid),
+      "embodied_depth": float32 [h, w] metres (0 when not stored), "K" [3, 3] of the resized
+      crop, "plane_normal" [3], "plane_offset" []}.
+    """
+    import cv2
+
+    from data_pipelines import augment
+    from ed_jax.geometry import resize_intrinsics
+
+    keep = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_offset")
+    example = augment.kb_crop({k: example[k] for k in keep if k in example})
+    crop_hw = example["image"].shape[:2]
+    h, w = image_size
+    out = {
+        "plane_normal": np.asarray(example["plane_normal"], np.float32),
+        "plane_offset": np.asarray(example["plane_offset"], np.float32),
+    }
+    embodied = example.get("embodied_depth")
+    if embodied is None:  # the model does not read it (checked up front); the steps want a key
+        embodied = np.zeros(crop_hw, np.float32)
+    if tuple(crop_hw) == (h, w):
+        out.update(
+            image=np.ascontiguousarray(example["image"]),
+            depth=np.ascontiguousarray(example["depth"], np.float32),
+            embodied_depth=np.ascontiguousarray(embodied, np.float32),
+            K=np.asarray(example["K"], np.float32),
+        )
+        return out
+    out["image"] = cv2.resize(example["image"], (w, h), interpolation=cv2.INTER_AREA)
+    out["depth"] = resize_sparse_depth(example["depth"], (h, w))
+    # The embodied depth is dense (> 0 everywhere), so area averaging is exact on average.
+    out["embodied_depth"] = cv2.resize(
+        np.asarray(embodied, np.float32), (w, h), interpolation=cv2.INTER_AREA
+    )
+    out["K"] = np.asarray(resize_intrinsics(example["K"], tuple(crop_hw), (h, w)), np.float32)
+    return out
+
+
+class KittiExamples:
+    """Random-access model inputs of a :class:`KittiSplit` (a grain source).
+
+    ``examples[i]`` is :func:`model_input` of example i plus, for models with text,
+    ``text_feature`` [F] (the cached feature of example i) and, with ``full_depth``,
+    ``depth_full`` [H, W] (the uncropped ground truth the protocols score against).
+    """
+
+    def __init__(self, split: KittiSplit, image_size, *, full_depth: bool = False):
+        self.split = split
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.full_depth = full_depth
+
+    def __len__(self) -> int:
+        return len(self.split)
+
+    def __getitem__(self, index: int) -> dict:
+        from data_pipelines.input_pipeline import normalize_example
+
+        index = int(index)
+        raw = self.split.source[index]
+        example = normalize_example({k: v for k, v in raw.items() if k not in _UNUSED_IMAGES})
+        out = model_input(example, self.image_size)
+        if self.split.text_features is not None:
+            out["text_feature"] = np.asarray(self.split.text_features[index], np.float32)
+        if self.full_depth:
+            out["depth_full"] = np.asarray(example["depth"], np.float32)
+        return out
+
+
+#: Batch keys the train steps read (``ed_jax.train.steps.BATCH_KEYS``).
+TRAIN_BATCH_KEYS = ("image", "depth", "embodied_depth", "text_feature")
+
+
+class KittiBatches:
+    """The trainer's view of the grain pipeline: step keys only, a self-checking state.
+
+    ``get_state()`` → {"pipeline": grain's state, "seed", "num_examples"}; ``set_state`` refuses
+    a state of another seed or data set size (resuming on a rebuilt data set would silently
+    visit other examples).
+    """
+
+    def __init__(self, pipeline, *, seed: int, num_examples: int, keys=TRAIN_BATCH_KEYS):
+        self.pipeline = pipeline
+        self.seed = int(seed)
+        self.num_examples = int(num_examples)
+        self.keys = tuple(keys)
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        batch = next(self.pipeline)
+        return {k: batch[k] for k in self.keys if k in batch}
+
+    def get_state(self) -> dict:
+        return {
+            "pipeline": self.pipeline.get_state(),
+            "seed": self.seed,
+            "num_examples": self.num_examples,
+        }
+
+    def set_state(self, state: dict) -> None:
+        if not isinstance(state, dict) or "pipeline" not in state:
+            raise ValueError(
+                f"state must be a KittiBatches.get_state() dict, got {str(state)[:80]!r} (was the "
+                "checkpoint written by a run on another data set?)"
+            )
+        if int(state["seed"]) != self.seed or int(state["num_examples"]) != self.num_examples:
+            raise ValueError(
+                f"iterator state of seed {state['seed']} over {state['num_examples']} examples "
+                f"cannot resume seed {self.seed} over {self.num_examples} examples (data set "
+                "rebuilt?); use a new --workdir"
+            )
+        self.pipeline.set_state(state["pipeline"])
+
+
+def make_train_batches(
+    split: KittiSplit,
+    *,
+    image_size,
+    batch_size: int,
+    seed: int,
+    shard_index: int = 0,
+    shard_count: int = 1,
+    num_threads: int = 2,
+) -> KittiBatches:
+    """Endless shuffled, augmented training batches of ``split`` at ``image_size``.
+
+    Args:
+      split: from :func:`load_kitti_split`.
+      image_size: (h, w) of the model.
+      batch_size: examples per batch on this process.
+      seed: shuffling and augmentation seed.
+      shard_index, shard_count: this process's share (multi-host).
+      num_threads: grain read threads.
+
+    Returns:
+      :class:`KittiBatches` yielding {"image": float32 [B, h, w, 3] in [0, 1],
+      "depth", "embodied_depth": float32 [B, h, w] metres, "text_feature": [B, F] (text models)}.
+    """
+    from data_pipelines.input_pipeline import make_input_pipeline
+
+    if batch_size > len(split) // shard_count:
+        raise ValueError(
+            f"batch_size {batch_size} exceeds the {len(split) // shard_count} training examples "
+            f"of {split.name} on this process"
+        )
+    examples = KittiExamples(split, image_size)
+    pipeline = make_input_pipeline(
+        examples,
+        batch_size=batch_size,
+        seed=seed,
+        train=True,
+        crop=None,  # KittiExamples made every example image_size (KB crop, then resize)
+        flip=True,
+        color=True,
+        # Stored fields only; model_input gives every example an embodied_depth (zeros where
+        # the model does not read one), so the steps always find the key.
+        derived="cached",
+        keys=(*TRAIN_BATCH_KEYS, "K", "plane_normal", "plane_offset"),
+        shard_index=shard_index,
+        shard_count=shard_count,
+        num_threads=num_threads,
+    )
+    return KittiBatches(pipeline, seed=seed, num_examples=len(split))
+
+
+def scored_indices(split: KittiSplit) -> tuple[list[int], str]:
+    """(indices of the examples a benchmark scores, the ground truth they use).
+
+    The Eigen benchmark scores the frames with annotated ground truth (652 of the 697 test
+    lines); the builder stores a raw LiDAR scan for the others (``depth_source="auto"``), which
+    would mix two kinds of ground truth in one mean. So: the annotated frames when the split has
+    any, otherwise (a data set built with ``depth_source="velodyne_raw"`` or
+    ``"velodyne_projected"``, the older raw-LiDAR protocol) every frame with a depth map.
+    """
+    annotated = [i for i, s in enumerate(split.depth_sources) if s == "annotated"]
+    if annotated:
+        return annotated, "annotated"
+    kinds = sorted({s for s in split.depth_sources if s != "none"})
+    return [i for i, s in enumerate(split.depth_sources) if s != "none"], "+".join(kinds)

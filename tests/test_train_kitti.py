@@ -1,0 +1,246 @@
+"""Training and evaluating on KITTI Eigen: a miniature ``kitti_eigen`` TFDS data set built from the
+real sample frames (``../shared/data/kitti_samples``), the tiny model at 32×64 for 3 steps."""
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+import tensorflow_datasets as tfds
+
+import data_pipelines  # noqa: F401  (registers the builders)
+from data_pipelines.kitti_eigen import KittiEigenConfig
+from experiments.configs import get_config
+from tests.conftest import require_shared
+from tests.test_kitti_eigen import make_manual_dir
+
+STEPS = 3
+
+
+@pytest.fixture(scope="module")
+def kitti_data(tmp_path_factory):
+    """TFDS data dir with ``kitti_eigen/mini_text`` (labels, captions, embodied depth, depth text;
+    the 4 miniature frames as train and test) and ``kitti_eigen/mini_plain`` (no derived fields)."""
+    samples = require_shared("data", "kitti_samples")
+    tmp = tmp_path_factory.mktemp("kitti")
+    root, split_file = make_manual_dir(samples, tmp)
+    data_dir = tmp / "tfds"
+    download = tfds.download.DownloadConfig(manual_dir=str(root))
+    with_text = KittiEigenConfig(
+        name="mini_text",
+        split_files={"train": str(split_file), "test": str(split_file)},
+        with_labels=True,
+        captions="captioner",
+        with_derived=True,
+    )
+    plain_split = tmp / "one.txt"
+    plain_split.write_text(split_file.read_text().splitlines()[0])
+    plain = KittiEigenConfig(name="mini_plain", split_files={"test": str(plain_split)})
+    for config in (with_text, plain):
+        builder = tfds.builder("kitti_eigen", config=config, data_dir=data_dir)
+        builder.download_and_prepare(download_config=download)
+    return data_dir
+
+
+def _config(data_dir, cache_dir, **extra):
+    overrides = {
+        "data.dataset": "kitti_eigen",
+        "data.eval_protocol": "kitti_eigen_garg_full",
+        "data.tfds_config": "mini_text",
+        "data.data_dir": str(data_dir),
+        "data.cache_dir": str(cache_dir),
+        "total_steps": STEPS,
+        "checkpoint_every": 1,
+        "batch_size": 2,
+        "num_devices": 1,
+        "p_text": 0.5,
+    }
+    return get_config("tiny", {**overrides, **extra})
+
+
+@pytest.fixture(scope="module")
+def trained(kitti_data, tmp_path_factory):
+    """(config, workdir, run_experiment output) of one uninterrupted 3-step run."""
+    from experiments.train import run_experiment
+
+    base = tmp_path_factory.mktemp("kitti_run")
+    config = _config(kitti_data, base / "cache")
+    workdir = base / "run"
+    out = run_experiment(config, workdir, progress=False, log=lambda _: None)
+    return config, workdir, out
+
+
+def test_training_writes_finite_metrics_with_the_kitti_protocol(trained):
+    config, workdir, out = trained
+    assert set(out) >= {"config", "train", "test"} and "test_shifted" not in out
+    rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    train_rows = [r for r in rows if "train/steps_per_second" in r]
+    assert [r["step"] for r in train_rows] == [1, 2, 3]
+    for row in train_rows:
+        losses = [v for k, v in row.items() if k.endswith("_loss")]
+        assert len(losses) == 1 and math.isfinite(losses[0]) and losses[0] > 0
+    test_row = [r for r in rows if "test/abs_rel" in r]
+    assert len(test_row) == 1 and test_row[0]["step"] == STEPS
+
+    final = json.loads((workdir / "final_metrics.json").read_text())
+    test = final["test"]
+    assert test["protocol"]["name"] == "kitti_eigen_garg_full"
+    assert test["protocol"]["garg_variant"] == "full" and test["protocol"]["crop"] == "garg"
+    assert test["dataset"] == "kitti_eigen" and test["data_set"] == "kitti_eigen/mini_text:test"
+    # Only frame 0 carries (stand-in) annotated ground truth; the raw scans are not scored.
+    assert test["num_images"] == 1
+    assert test["ground_truth"] == {
+        "source": "annotated",
+        "scored": 1,
+        "not_scored": 3,
+        "resolution": "full (prediction resized to the KB crop, pasted into the frame)",
+    }
+    assert test["input"]["image_size"] == [32, 64]
+    metrics = test["metrics"]
+    assert all(math.isfinite(v) for v in metrics.values())
+    # 3 steps of a tiny model: poor but real numbers inside the metrics' ranges.
+    assert 0 < metrics["abs_rel"] < 10 and 0 < metrics["rmse"] < 80 and 0 <= metrics["d1"] <= 1
+    assert test_row[0]["test/abs_rel"] == metrics["abs_rel"]
+    assert (workdir / "figures" / "test.png").is_file()
+    # The checkpoint holds the grain iterator's position: 3 batches read.
+    assert _data_state(workdir, STEPS) == {
+        "pipeline": {"next_index": STEPS},
+        "seed": config.seed,
+        "num_examples": 4,
+    }
+
+
+def _data_state(workdir, step):
+    # orbax's JsonSave item "data" (the iterator state train_loop saves) is one JSON file.
+    return json.loads((workdir / "checkpoints" / str(step) / "data" / "metadata").read_text())
+
+
+def test_iterator_state_round_trip_gives_the_same_next_batches(trained):
+    from ed_jax.train import kitti_source
+    from experiments.train import load_kitti, make_featurizer
+
+    config, _, _ = trained
+    split = load_kitti(config, "train", make_featurizer(config))
+    assert split.text_features.shape == (4, 1024) and len(split.texts) == 4
+
+    def batches():
+        return kitti_source.make_train_batches(
+            split, image_size=config.model.image_size, batch_size=2, seed=config.seed
+        )
+
+    first = batches()
+    head = [next(first) for _ in range(3)]
+    batch = head[0]
+    assert batch["image"].shape == (2, 32, 64, 3) and batch["image"].dtype == np.float32
+    assert batch["depth"].shape == (2, 32, 64) and batch["embodied_depth"].shape == (2, 32, 64)
+    assert batch["text_feature"].shape == (2, 1024)
+    assert (batch["depth"] > 0).mean() > 0.05 and np.all(batch["embodied_depth"] > 0)
+    state = json.loads(json.dumps(first.get_state()))
+    assert state["seed"] == config.seed and state["num_examples"] == 4
+    expected = [next(first) for _ in range(4)]  # crosses two epoch boundaries
+    resumed = batches()
+    resumed.set_state(state)
+    for want, got in zip(expected, [next(resumed) for _ in range(4)], strict=True):
+        assert set(want) == set(got)
+        for key in want:
+            np.testing.assert_array_equal(want[key], got[key])
+    # The stream is not constant: batches 4 and 5 are the two halves of one epoch (disjoint
+    # examples, told apart by their text features), so equal batches mean the same examples.
+    assert not np.array_equal(expected[1]["text_feature"], expected[2]["text_feature"])
+    with pytest.raises(ValueError, match="cannot resume seed 0 over 5 examples"):
+        kitti_source.KittiBatches(first.pipeline, seed=0, num_examples=5).set_state(state)
+
+
+def test_resumed_run_continues_exactly(trained, tmp_path):
+    from experiments.train import run_experiment
+
+    config, workdir, _ = trained
+    copy = tmp_path / "resumed"
+    shutil.copytree(workdir, copy)
+    # As if killed right after step 2's checkpoint: step 3 and the evaluation never happened.
+    shutil.rmtree(copy / "checkpoints" / str(STEPS))
+    (copy / "final_metrics.json").unlink()
+    resumed = run_experiment(
+        config, copy, eval_splits=(), progress=False, figures=False, log=lambda _: None
+    )
+    assert resumed["train"]["resumed_from"] == STEPS - 1 and resumed["train"]["steps_run"] == 1
+    assert _data_state(copy, STEPS) == _data_state(workdir, STEPS)
+
+    def step_row(path, step):
+        for line in (path / "metrics.jsonl").read_text().splitlines():
+            row = json.loads(line)
+            if row["step"] == step and "train/steps_per_second" in row:
+                return {k: v for k, v in row.items() if k != "train/steps_per_second"}
+        raise AssertionError(f"no train row of step {step} in {path}")
+
+    # Step 3's loss and gradient norm need step 3's batch (same examples, same flips and
+    # colour draws) and the state after step 2: both must match bit for bit.
+    assert step_row(copy, STEPS) == step_row(workdir, STEPS)
+    assert step_row(copy, STEPS - 1) == step_row(workdir, STEPS - 1)  # kept, not rerun
+
+
+def test_evaluate_cli_scores_the_kitti_test_split(trained, tmp_path, capsys):
+    from experiments import evaluate
+
+    config, workdir, out = trained
+    path = tmp_path / "metrics.json"
+    assert evaluate.main(["--workdir", str(workdir), "--out", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert result["split"] == "test" and result["step"] == STEPS
+    assert result["protocol"] == out["test"]["protocol"]
+    assert result["metrics"] == out["test"]["metrics"]
+    assert "kitti_eigen_garg_full" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="'test_shifted' is not a split of kitti_eigen"):
+        evaluate.main(["--workdir", str(workdir), "--split", "test_shifted", "--out", str(path)])
+    with pytest.raises(ValueError, match="--dataset synthetic does not match the run"):
+        evaluate.main(["--workdir", str(workdir), "--dataset", "synthetic", "--out", str(path)])
+
+
+def test_clear_errors_before_training(kitti_data, tmp_path):
+    from experiments.train import run_experiment
+
+    workdir = tmp_path / "run"
+    plain = _config(kitti_data, tmp_path, **{"data.tfds_config": "mini_plain"})
+    with pytest.raises(ValueError) as error:
+        run_experiment(plain, workdir, progress=False, log=lambda _: None)
+    message = str(error.value)
+    assert (
+        "kitti_eigen/mini_plain lacks the field(s) ['embodied_depth', 'caption', 'depth_text']"
+        in message
+    )
+    assert "with_derived=True" in message and "captions='captioner'" in message
+    assert message.count("lacks") == 1  # one error for every missing field
+    # Table 6 row 1 (no embodied depth, no text) reads nothing beyond image and depth.
+    from ed_jax.train import kitti_source
+
+    row1 = _config(
+        kitti_data,
+        tmp_path,
+        **{
+            "data.tfds_config": "mini_plain",
+            "model.use_esd": False,
+            "model.use_eff": False,
+            "model.use_td": False,
+            "model.use_dd": False,
+        },
+    )
+    kitti_source.check_dataset(row1.data, row1.model, ("test",))
+    with pytest.raises(ValueError, match="test_shifted exists only for synthetic_roads"):
+        run_experiment(
+            _config(kitti_data, tmp_path),
+            workdir,
+            eval_splits=("test", "test_shifted"),
+            progress=False,
+            log=lambda _: None,
+        )
+    with pytest.raises(ValueError, match="no data set kitti_eigen/nowhere"):
+        run_experiment(
+            _config(kitti_data, tmp_path, **{"data.tfds_config": "nowhere"}),
+            workdir,
+            progress=False,
+            log=lambda _: None,
+        )
+    assert not workdir.exists()  # nothing was written for a run that could not start
+    with pytest.raises(ValueError, match="eval_protocol must be a KITTI protocol"):
+        get_config("tiny", {"data.dataset": "kitti_eigen"})
