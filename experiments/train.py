@@ -203,7 +203,7 @@ def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
             figure_preds.append(preds[i])
     result = {
         "dataset": "kitti_eigen",
-        "data_set": split.name,
+        "tfds_split": split.name,
         "protocol": protocol.describe(),
         "num_images": averager.count,
         "metrics": averager.result(),

@@ -87,7 +87,7 @@ def test_training_writes_finite_metrics_with_the_kitti_protocol(trained):
     test = final["test"]
     assert test["protocol"]["name"] == "kitti_eigen_garg_full"
     assert test["protocol"]["garg_variant"] == "full" and test["protocol"]["crop"] == "garg"
-    assert test["dataset"] == "kitti_eigen" and test["data_set"] == "kitti_eigen/mini_text:test"
+    assert test["dataset"] == "kitti_eigen" and test["tfds_split"] == "kitti_eigen/mini_text:test"
     # Only frame 0 carries (stand-in) annotated ground truth; the raw scans are not scored.
     assert test["num_images"] == 1
     assert test["ground_truth"] == {
@@ -244,3 +244,20 @@ def test_clear_errors_before_training(kitti_data, tmp_path):
     assert not workdir.exists()  # nothing was written for a run that could not start
     with pytest.raises(ValueError, match="eval_protocol must be a KITTI protocol"):
         get_config("tiny", {"data.dataset": "kitti_eigen"})
+
+
+def test_input_resizing_keeps_depths_and_the_camera_consistent():
+    from ed_jax.geometry import resize_intrinsics
+    from ed_jax.train import kitti_source
+
+    depth = np.zeros((4, 6), np.float32)
+    depth[0, 0], depth[1, 1], depth[3, 5] = 10.0, 20.0, 7.0  # sparse, like projected LiDAR
+    small = kitti_source.resize_sparse_depth(depth, (2, 3))
+    # Each 2×2 cell: the mean of its valid points only (zeros are missing, not near).
+    np.testing.assert_array_equal(small, [[15.0, 0.0, 0.0], [0.0, 0.0, 7.0]])
+    K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]], np.float32)
+    np.testing.assert_allclose(
+        kitti_source._resize_intrinsics(K, (352, 1216), (32, 64)),
+        np.asarray(resize_intrinsics(K, (352, 1216), (32, 64))),
+        rtol=1e-6,
+    )

@@ -44,6 +44,8 @@ FIELD_OPTIONS = {
 _UNUSED_IMAGES = ("labels",)
 # Image-like features skipped when only the texts are read.
 _IMAGE_FEATURES = ("image", "depth", "labels", "embodied_depth")
+# Records per batched read of the texts.
+_READ_CHUNK = 512
 
 
 def needed_fields(model_config) -> tuple[str, ...]:
@@ -197,7 +199,10 @@ def load_kitti_split(
         split=split,
         decoders={k: tfds.decode.SkipDecoding() for k in _IMAGE_FEATURES if k in fields},
     )
-    records = [text_source[i] for i in range(len(text_source))]
+    records = []
+    for start in range(0, len(text_source), _READ_CHUNK):  # batched reads: one pass, no images
+        stop = min(start + _READ_CHUNK, len(text_source))
+        records.extend(text_source.__getitems__(list(range(start, stop))))
     image_paths = [_text(r["image_path"]) for r in records]
     out = KittiSplit(
         name=f"{label}:{split}",
@@ -288,7 +293,6 @@ def model_input(example: dict, image_size: tuple[int, int]) -> dict:
     import cv2
 
     from data_pipelines import augment
-    from ed_jax.geometry import resize_intrinsics
 
     keep = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_offset")
     example = augment.kb_crop({k: example[k] for k in keep if k in example})
@@ -315,8 +319,22 @@ def model_input(example: dict, image_size: tuple[int, int]) -> dict:
     out["embodied_depth"] = cv2.resize(
         np.asarray(embodied, np.float32), (w, h), interpolation=cv2.INTER_AREA
     )
-    out["K"] = np.asarray(resize_intrinsics(example["K"], tuple(crop_hw), (h, w)), np.float32)
+    out["K"] = _resize_intrinsics(example["K"], tuple(crop_hw), (h, w))
     return out
+
+
+def _resize_intrinsics(K, src_hw, dst_hw) -> np.ndarray:
+    """NumPy twin of ``ed_jax.geometry.resize_intrinsics`` (integer pixel centres).
+
+    The data threads stay off the JAX runtime (which would place every K on the accelerator).
+    """
+    K = np.array(K, np.float64)
+    sy, sx = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
+    K[0, :2] *= sx
+    K[1, :2] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K.astype(np.float32)
 
 
 class KittiExamples:
