@@ -2,8 +2,9 @@
 
 Trains the five rows (ESD, EFF, TD, DD switches; see ``ed_jax.models.depth_model``)
 with identical seeds, data and step budget, each in ``DIR/row<k>``, and writes
-``DIR/ablation.md`` and ``DIR/ablation.json`` (flags and all metrics on ``test``
-and ``test_shifted``). Rows already trained are resumed or reused.
+``DIR/ablation.md`` and ``DIR/ablation.json`` (flags and all metrics on every split the
+data set is evaluated on: ``test`` and ``test_shifted`` for the synthetic roads, ``test`` for
+KITTI). Rows already trained are resumed or reused.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from ed_jax.eval.metrics import METRIC_NAMES
 from ed_jax.models import ablation_switches
 from experiments import cli
 from experiments.configs import get_config, parse_assignments
-from experiments.train import EVAL_SPLITS, run_experiment
+from experiments.train import eval_splits_for, run_experiment
 
 FLAGS = (("ESD", "use_esd"), ("EFF", "use_eff"), ("TD", "use_td"), ("DD", "use_dd"))
 
@@ -40,7 +41,9 @@ def markdown_table(rows: list[dict], split: str) -> str:
 def run_ablation(name: str, workdir, *, rows=(1, 2, 3, 4, 5), overrides=None, progress=True):
     """Trains the rows and writes ablation.md / ablation.json; returns the row dicts."""
     workdir = pathlib.Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
     results = []
+    splits = eval_splits_for(ablation_config(name, rows[0], overrides))
     for row in rows:
         config = ablation_config(name, row, overrides)
         print(
@@ -52,16 +55,16 @@ def run_ablation(name: str, workdir, *, rows=(1, 2, 3, 4, 5), overrides=None, pr
             "row": row,
             "flags": {f: bool(getattr(config.model, k)) for f, k in FLAGS},
             "workdir": str(workdir / f"row{row}"),
-            "protocol": out[EVAL_SPLITS[0]]["protocol"],
+            "protocol": out[splits[0]]["protocol"],
             "steps": config.total_steps,
             "seed": config.seed,
         }
-        for split in EVAL_SPLITS:
+        for split in splits:
             entry[split] = out[split]["metrics"]
         results.append(entry)
     (workdir / "ablation.json").write_text(json.dumps(results, indent=2) + "\n")
     parts = [f"# Ablation (paper Table 6), preset `{name}`\n"]
-    for split in EVAL_SPLITS:
+    for split in splits:
         parts.append(f"## {split}\n\n{markdown_table(results, split)}\n")
     (workdir / "ablation.md").write_text("\n".join(parts))
     return results

@@ -104,7 +104,10 @@ def configs_metric_names():
 def _fake_run_experiment(calls):
     from ed_jax.eval.metrics import METRIC_NAMES
 
-    def fake(config, workdir, *, eval_splits=("test", "test_shifted"), progress=True, **_):
+    def fake(config, workdir, *, eval_splits=None, progress=True, **_):
+        from experiments.train import eval_splits_for
+
+        eval_splits = eval_splits or eval_splits_for(config)
         calls.append((config, str(workdir)))
         value = 0.1 * config.seed + 0.01 * config.model.use_esd + config.p_text
         metrics = dict.fromkeys(METRIC_NAMES, value)
@@ -142,3 +145,10 @@ def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
     assert saved[1]["flags"] == {"ESD": True, "EFF": True, "TD": True, "DD": True}
     text = (tmp_path / "ablation.md").read_text()
     assert "## test" in text and "## test_shifted" in text
+    # KITTI has no test_shifted: the tables follow the data set's splits.
+    kitti = {"data.dataset": "kitti_eigen", "data.eval_protocol": "kitti_eigen_garg_full"}
+    results = ablation.run_ablation(
+        "tiny", tmp_path / "kitti", rows=(1, 2), overrides=kitti, progress=False
+    )
+    assert all("test" in r and "test_shifted" not in r for r in results)
+    assert "## test_shifted" not in (tmp_path / "kitti" / "ablation.md").read_text()
