@@ -236,7 +236,9 @@ def write_figure(run: Run, state, arrays: dict, preds: np.ndarray, path: pathlib
     key = jax.random.key(run.config.seed + 1)
     text_depth = None
     if has_text(state):
-        text_depth = predictor.text_depth(state, sub["text_feature"], key)
+        text_depth = predictor.text_depth(
+            state, sub["text_feature"], key, sub.get("embodied_depth")
+        )
     _, std = predictor.uncertainty(state, sub, key, run.config.uncertainty_samples)
     return save_result_figure(
         path,

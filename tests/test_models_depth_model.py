@@ -183,6 +183,31 @@ def test_text_branch_gradients_reach_only_text_vae_and_decoder(tiny):
     assert skip_grads and all(float(jnp.abs(g).max()) == 0 for g in skip_grads)
 
 
+def test_text_branch_prior_starts_from_the_embodied_depth_and_trains_only_text_and_decoder():
+    config = model_config("tiny", embodied_prior=True, text_branch_prior=True)
+    model = build(config)
+    _, embodied, text = _inputs(config)
+    depth = run(model, lambda m, t, e: m.text_branch(t, jax.random.key(1), e)[0], text, embodied)
+    # Untrained: the small-init head adds little, so the output is about the embodied depth.
+    ratio = np.asarray(depth) / np.asarray(embodied)
+    assert np.median(np.abs(np.log(ratio))) < 0.05
+    norms, _ = _grad_norms(
+        model, lambda m: jnp.mean(jnp.log(m.text_branch(text, jax.random.key(1), embodied)[0]))
+    )
+    assert norms["text_vae"] > 0 and norms["decoder"] > 0
+    for name in ("rgb_encoder", "depth_encoder", "fusion", "sampler"):
+        assert norms[name] == 0.0, (name, norms[name])
+    with pytest.raises(ValueError, match="embodied_depth must be"):
+        model.text_branch(text, jax.random.key(1))
+    with pytest.raises(ValueError, match="text_branch_prior=True needs embodied_prior"):
+        model_config("tiny", text_branch_prior=True)
+    # Without the prior switch, the text branch ignores the embodied depth.
+    plain = build(model_config("tiny", embodied_prior=True))
+    a = run(plain, lambda m, t, e: m.text_branch(t, jax.random.key(1), e)[0], text, embodied)
+    b = run(plain, lambda m, t: m.text_branch(t, jax.random.key(1))[0], text)
+    np.testing.assert_array_equal(a, b)
+
+
 def test_image_branch_gradients_skip_the_text_vae(tiny):
     config, model = tiny
     rgb, embodied, text = _inputs(config)

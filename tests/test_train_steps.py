@@ -45,7 +45,7 @@ class StandInModel(nnx.Module):
         x = self.decoder(z).reshape(b, h, w, 4, 4).transpose(0, 1, 3, 2, 4)  # [B, h, 4, w, 4]
         return 10.0 * jnp.exp(0.1 * x.reshape(b, h * 4, w * 4))
 
-    def text_branch(self, text_feature, key):
+    def text_branch(self, text_feature, key, embodied_depth=None):
         mu, sigma, log_var = self.text_vae(text_feature)
         eps = jax.random.normal(key, (text_feature.shape[0], H // 4, W // 4, D))
         depth = self._decode(mu[:, None, None] + eps * sigma[:, None, None])

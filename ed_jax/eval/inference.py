@@ -33,9 +33,9 @@ class Predictor:
             depth, _ = model.image_branch(rgb_to_unit(image), embodied_depth, mu, sigma)
             return depth
 
-        def text_depth(params, rest, text_feature, key):
+        def text_depth(params, rest, text_feature, embodied_depth, key):
             model = merge_model(graphdef, params, rest)
-            return model.text_branch(text_feature, key)[0]
+            return model.text_branch(text_feature, key, embodied_depth)[0]
 
         def samples(params, rest, image, embodied_depth, text_feature, key, num_samples):
             model = merge_model(graphdef, params, rest)
@@ -76,11 +76,20 @@ class Predictor:
             out.append(np.asarray(depth)[:count])
         return np.concatenate(out)
 
-    def text_depth(self, state, text_feature: np.ndarray, key) -> np.ndarray:
-        """Text-branch depth [N, H, W] (eps ~ N(0, I)) for models with a text VAE."""
+    def text_depth(
+        self, state, text_feature: np.ndarray, key, embodied_depth: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Text-branch depth [N, H, W] (eps ~ N(0, I)) for models with a text VAE.
+
+        ``embodied_depth`` [N, H, W] metres is needed when the text branch has the embodied
+        prior (``text_branch_prior``) and ignored otherwise.
+        """
+        n = len(text_feature)
+        if embodied_depth is None:
+            embodied_depth = np.zeros((n, 1, 1), np.float32)  # unused without the prior
         out = []
-        for start, count, (tf,) in self._batches(text_feature):
-            depth = self._text(state.params, state.rest, tf, jax.random.fold_in(key, start))
+        for start, count, (tf, ed) in self._batches(text_feature, embodied_depth):
+            depth = self._text(state.params, state.rest, tf, ed, jax.random.fold_in(key, start))
             out.append(np.asarray(depth)[:count])
         return np.concatenate(out)
 

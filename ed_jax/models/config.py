@@ -54,6 +54,13 @@ class ModelConfig:
             (a learnable-gain output skip, see ``ed_jax.models.decoder``); acts only with
             use_esd (rows without the embodied depth input have no prior), so one preset
             serves every Table 6 row.
+        text_branch_prior: the text branch's output logits start from the embodied depth as
+            well (needs embodied_prior; our addition). The decoder is shared: with the prior on
+            the image branch only, the image steps train its output as a correction to the
+            embodied depth while the text steps train the same output as an absolute depth,
+            and each text step moves the image branch away from its prior. With the prior on
+            both branches, both train one thing — the correction — and the text branch
+            predicts depth from the description and the camera's geometry.
         use_esd: ESD, embodied scene depth as a second input with its own encoder.
         use_eff: EFF, exchanged-query cross-attention fusion (off: plain concatenation).
             Needs use_esd (there is nothing to fuse with otherwise).
@@ -85,6 +92,7 @@ class ModelConfig:
     decoder_heads: tuple[int, ...] = (8, 8, 4, 2, 1)
     decoder_skips: bool = True
     embodied_prior: bool = False
+    text_branch_prior: bool = False
     use_esd: bool = True
     use_eff: bool = True
     use_td: bool = True
@@ -134,6 +142,8 @@ class ModelConfig:
                 f"min_depth={self.min_depth!r}, initial_depth={self.initial_depth!r}, "
                 f"max_depth={self.max_depth!r}"
             )
+        if self.text_branch_prior and not self.embodied_prior:
+            raise ValueError("text_branch_prior=True needs embodied_prior=True")
         if self.use_eff and not self.use_esd:
             raise ValueError("use_eff=True needs use_esd=True: fusion needs the depth modality")
 
@@ -146,6 +156,11 @@ class ModelConfig:
     def has_embodied_prior(self) -> bool:
         """Whether the decoder adds the embodied prior (embodied_prior and use_esd)."""
         return self.embodied_prior and self.use_esd
+
+    @property
+    def text_branch_has_prior(self) -> bool:
+        """Whether the text branch's decoder adds the embodied prior too."""
+        return self.text_branch_prior and self.has_embodied_prior and self.uses_text
 
     @property
     def latent_grid(self) -> tuple[int, int]:

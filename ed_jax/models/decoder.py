@@ -22,7 +22,9 @@ through a chain of freshly initialised linear maps (depth-encoder patch embeddin
 zero-initialised skip projection, the small-init depth head); with Adam each weight moves about
 one learning rate per step, so a short run spends most of its steps growing that chain before
 it can use the input at all. The term is an output-level skip connection: like the feature
-skips it is absent on the text branch, which keeps its ``initial_depth`` bias.
+skips it is absent on the text branch, which keeps its ``initial_depth`` bias — unless
+``text_branch_prior`` (ModelConfig) gives the text branch the same prior, so that both branches
+train the shared decoder's output as one thing, a correction to the embodied depth.
 """
 
 from __future__ import annotations
@@ -121,7 +123,8 @@ class DepthDecoder(nnx.Module):
             skips: None (text branch) or 4 encoder feature maps at 1/8, 1/4, 1/2, 1:
                 [B, 2h, 2w, C_1], …, [B, 16h, 16w, C_4] (image branch with decoder_skips).
             prior_depth: None or [B, 16h, 16w] metres, 0 = invalid (image branch with
-                ``embodied_prior``): the embodied depth the output logits start from.
+                ``embodied_prior``; text branch too with ``text_branch_prior``): the embodied
+                depth the output logits start from.
 
         Returns:
             (depth [B, 16h, 16w] metres in [min_depth, max_depth],

@@ -167,23 +167,38 @@ class DepthModel(nnx.Module):
         return self.text_vae(text_feature)
 
     def text_branch(
-        self, text_feature: jax.Array, key: jax.Array
+        self,
+        text_feature: jax.Array,
+        key: jax.Array,
+        embodied_depth: jax.Array | None = None,
     ) -> tuple[jax.Array, dict[str, jax.Array]]:
         """Depth from text alone: z = mu + eps·sigma with eps ~ N(0, I) on the 1/16 grid.
 
         Args:
             text_feature: [B, F] CLIP text features.
             key: PRNG key for eps.
+            embodied_depth: [B, H, W] metres at ``config.image_size`` (0 = invalid); required
+                with ``text_branch_prior`` (the decoder then starts from it, as on the image
+                branch), ignored otherwise.
 
         Returns:
             (depth [B, H, W] metres at ``config.image_size``, aux with ``mu``, ``sigma``,
             ``log_var`` [B, d], ``eps`` and ``z`` [B, H/16, W/16, d], ``depth_logits``).
         """
+        prior = None
+        if self.config.text_branch_has_prior:
+            expected = (text_feature.shape[0], *self.config.image_size)
+            if embodied_depth is None or embodied_depth.shape != expected:
+                shape = None if embodied_depth is None else embodied_depth.shape
+                raise ValueError(
+                    f"embodied_depth must be {list(expected)} (text_branch_prior), got {shape}"
+                )
+            prior = jnp.asarray(embodied_depth, jnp.float32)
         mu, sigma, log_var = self.encode_text(text_feature)
         h, w = self.config.latent_grid
         eps = jax.random.normal(key, (mu.shape[0], h, w, self.config.latent_dim), mu.dtype)
         z = reparameterize(mu, sigma, eps)
-        depth, decoder_aux = self.decoder(z)
+        depth, decoder_aux = self.decoder(z, None, prior)
         aux = {"mu": mu, "sigma": sigma, "log_var": log_var, "eps": eps, "z": z, **decoder_aux}
         return depth, aux
 
@@ -313,7 +328,8 @@ class DepthModel(nnx.Module):
             num_samples: K ≥ 1.
             text_feature: [B, F] (required when the model uses text).
             rgb: [B, H, W, 3] in [0, 1] or None.
-            embodied_depth: [B, H, W] metres (with rgb and use_esd).
+            embodied_depth: [B, H, W] metres (with rgb and use_esd; also without rgb when
+                the text branch has the embodied prior).
             temperature: ≥ 0, noise scale of the image-conditioned samples.
 
         Returns:
@@ -350,7 +366,11 @@ class DepthModel(nnx.Module):
                 jnp.broadcast_to(s[None], (k, *s.shape)).reshape(k * b, *s.shape[1:]) for s in skips
             ]
         prior = None
-        if rgb is not None and self.config.has_embodied_prior:
+        if self.config.has_embodied_prior and (
+            rgb is not None or self.config.text_branch_has_prior
+        ):
+            if embodied_depth is None:
+                raise ValueError("embodied_depth [B, H, W] is required: the decoder starts from it")
             prior = jnp.broadcast_to(embodied_depth[None], (k, *embodied_depth.shape))
             prior = prior.reshape(k * b, *embodied_depth.shape[1:])  # [K·B, H, W]
         depth, _ = self.decoder(z, skips, prior)
