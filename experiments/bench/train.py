@@ -6,14 +6,36 @@ the machine's measured f32 matmul peak (2048² matmul under jit) and the achieve
 fraction of it, with ``os.cpu_count()``. It also measures memory bandwidth and
 reports XLA's bytes accessed per step, so the roofline bound (min(peak,
 intensity × bandwidth)) shows whether a step is memory- or compute-bound.
+
+How to read it (what limits the step):
+
+- ``memory_bandwidth_gbs``: *sustained* bandwidth over resident buffers (see
+  :func:`memory_bandwidth`): the best of a reduction (read only) and an in-place
+  scale into a donated buffer (read + write), at the largest size (well beyond the caches).
+  ``fresh_output_bandwidth_gbs`` is the old measurement (``x * 2`` into a newly allocated
+  output): on this VM it is ~5-10x lower because first-touch page faults of freshly mmapped
+  buffers dominate. XLA CPU allocates its temporaries afresh every execution, so a step whose
+  ``achieved`` rate sits between the two roofline bounds is paying for page faults.
+- ``roofline_gflops`` = min(peak, intensity × sustained bandwidth); ``fraction_of_roofline``
+  ≤ 1 now. ``roofline_gflops_fresh_buffers`` uses the fresh-output bandwidth instead.
+- ``op_time_fraction`` (``--profile``, default on): share of thunk time by kind, from one
+  profiled step: ``dot_conv`` (matmuls and convolutions: the only work that can approach the
+  matmul peak), ``transpose_copy``, ``pad_slice_concat`` (shifted views: the 3x3 depthwise
+  convs, pixel (un)shuffle), ``reduce`` and ``elementwise``. When dot_conv is a minority, the
+  step is bound by memory traffic of the non-matmul ops, whatever the matmul peak.
+- ``modules`` (``--breakdown``): forward and forward+backward ms of each sub-network alone at the
+  bench's shapes (cotangent of ones, gradients w.r.t. parameters and inputs), so the sum
+  overestimates the step slightly (the raw-image input gradient is not needed there).
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import glob
 import json
 import os
+import re
 import statistics
 import time
 
@@ -36,17 +58,167 @@ def matmul_peak_gflops(n: int = 2048, repeats: int = 10) -> float:
     return 2 * n**3 / statistics.median(times) / 1e9
 
 
-def memory_bandwidth_gbs(n: int = 1 << 25, repeats: int = 10) -> float:
-    """Median GB/s of ``x * 2`` over 128 MiB of f32 under jit (one read + one write)."""
-    x = jnp.ones((n,), jnp.float32)
-    f = jax.jit(lambda a: a * 2.0)
-    f(x).block_until_ready()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        f(x).block_until_ready()
-        times.append(time.perf_counter() - t)
-    return 2 * 4 * n / statistics.median(times) / 1e9
+def memory_bandwidth(sizes_mib=(16, 64, 256), repeats: int = 10) -> dict:
+    """Sustained and fresh-allocation memory bandwidth (GB/s, medians) over f32 buffers.
+
+    - ``read``: ``jnp.sum`` over a resident array (bytes read / time);
+    - ``read_write_donated``: ``x * c`` into the donated input buffer (2 × bytes / time): no
+      new allocation, so no page faults;
+    - ``read_write_fresh``: ``x * 2`` into a new output (the previous, misleading measurement:
+      each call mmaps a fresh buffer whose first touch page-faults, ~5-10x slower on this VM).
+
+    Returns {"sizes_mib": [...], each kind: [GB/s per size], "sustained_gbs": best of read and
+    read_write_donated at the largest size, "fresh_gbs": read_write_fresh at the largest size}.
+    """
+
+    def med(fn, arg):
+        jax.block_until_ready(fn(arg))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(arg))
+            times.append(time.perf_counter() - t)
+        return statistics.median(times)
+
+    reduce_fn = jax.jit(jnp.sum)
+    fresh_fn = jax.jit(lambda a: a * 2.0)
+    donated_fn = jax.jit(lambda a: a * 0.5, donate_argnums=0)
+    out = {"sizes_mib": list(sizes_mib), "read": [], "read_write_donated": []}
+    out["read_write_fresh"] = []
+    for mib in sizes_mib:
+        n = mib * (1 << 20) // 4
+        x = jnp.ones((n,), jnp.float32)
+        out["read"].append(round(4 * n / med(reduce_fn, x) / 1e9, 2))
+        out["read_write_fresh"].append(round(8 * n / med(fresh_fn, x) / 1e9, 2))
+        y = donated_fn(jnp.ones((n,), jnp.float32))
+        jax.block_until_ready(y)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            y = donated_fn(y)  # the output reuses the donated input's pages
+            jax.block_until_ready(y)
+            times.append(time.perf_counter() - t)
+        out["read_write_donated"].append(round(8 * n / statistics.median(times) / 1e9, 2))
+        del x, y
+    out["sustained_gbs"] = max(out["read"][-1], out["read_write_donated"][-1])
+    out["fresh_gbs"] = out["read_write_fresh"][-1]
+    return out
+
+
+def memory_bandwidth_gbs() -> float:
+    """Sustained GB/s (:func:`memory_bandwidth`'s ``sustained_gbs``)."""
+    return memory_bandwidth()["sustained_gbs"]
+
+
+_OP_KINDS = ("dot_conv", "transpose_copy", "pad_slice_concat", "reduce", "elementwise")
+
+
+def _op_kind(name: str, instructions: dict, computations: dict) -> str | None:
+    """Kind of one executed HLO instruction (see the module docstring), None if not an op."""
+    line = instructions.get(name)
+    if line is None:
+        return None
+    called = re.search(r"calls=%([\w.\-]+)", line)
+    ops = set(computations.get(called.group(1), ())) if called else set()
+    opcode = re.match(r"\S+ ([\w-]+)\(", line)
+    ops.add(opcode.group(1) if opcode else "")
+    if "__ynn_fusion" in line or ops & {"convolution", "dot", "custom-call"}:
+        return "dot_conv"  # YNNPACK fusions hold dots, convolutions and some reductions
+    if ops & {"transpose", "copy"}:
+        return "transpose_copy"
+    if ops & {"reduce", "reduce-window"}:
+        return "reduce"
+    if ops & {"pad", "slice", "concatenate", "dynamic-slice", "dynamic-update-slice"}:
+        return "pad_slice_concat"
+    return "elementwise"
+
+
+def op_time_fraction(compiled, run) -> dict | None:
+    """Profile ``run()`` once; share of XLA thunk time per op kind (None if unavailable)."""
+    import tempfile
+
+    from experiments.bench.common import xplane_event_durations
+
+    hlo = compiled.as_text()
+    instructions = dict(re.findall(r"^\s*(?:ROOT )?%(\S+) = (.*)$", hlo, re.M))
+    computations, current = {}, None
+    for line in hlo.splitlines():
+        head = re.match(r"^(?:ENTRY )?%(\S+) .*\{$", line)
+        if head:
+            current = computations.setdefault(head.group(1), [])
+        elif current is not None:
+            op = re.search(r"= \S+ ([\w-]+)\(", line)
+            if op:
+                current.append(op.group(1))
+    with tempfile.TemporaryDirectory() as tmp:
+        with jax.profiler.trace(tmp):
+            run()
+        traces = glob.glob(os.path.join(tmp, "**", "*.xplane.pb"), recursive=True)
+        if not traces:
+            return None
+        durations = xplane_event_durations(traces[0])
+    totals = dict.fromkeys(_OP_KINDS, 0.0)
+    for name, ms in durations.items():
+        kind = _op_kind(name, instructions, computations)
+        if kind is not None:
+            totals[kind] += ms
+    total = sum(totals.values())
+    if not total:
+        return None
+    return {k: round(v / total, 3) for k, v in totals.items()}
+
+
+def module_breakdown(config, model, batch) -> dict:
+    """Forward and forward+backward ms (median of 5) of each sub-network at the step's shapes."""
+    from flax import nnx
+
+    from ed_jax.models.encoders import normalize_embodied_depth, normalize_rgb
+
+    def timed(compiled, args):
+        jax.block_until_ready(compiled(*args))
+        times = []
+        for _ in range(5):
+            t = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            times.append(time.perf_counter() - t)
+        return round(statistics.median(times) * 1e3, 1)
+
+    def one(module, *inputs):
+        graphdef, params = nnx.split(module)
+
+        def forward(params, *xs):
+            return nnx.merge(graphdef, params)(*xs)
+
+        def loss(params, *xs):
+            leaves = jax.tree.leaves(forward(params, *xs))
+            return sum(jnp.sum(leaf) for leaf in leaves if leaf.dtype == jnp.float32)
+
+        argnums = tuple(range(len(inputs) + 1))
+        fwd = jax.jit(forward).lower(params, *inputs).compile()
+        grad = jax.jit(jax.grad(loss, argnums=argnums)).lower(params, *inputs).compile()
+        row = {"forward_ms": timed(fwd, (params, *inputs))}
+        row["forward_backward_ms"] = timed(grad, (params, *inputs))
+        return row, fwd(params, *inputs)
+
+    rgb = jnp.asarray(batch["image"], jnp.float32) / 255.0
+    out = {}
+    out["rgb_encoder"], rgb_features = one(model.rgb_encoder, normalize_rgb(rgb))
+    depth_in = normalize_embodied_depth(batch["embodied_depth"], config.max_depth)
+    out["depth_encoder"], depth_features = one(model.depth_encoder, depth_in)
+    out["fusion"], (fused, _) = one(model.fusion, rgb_features[-1], depth_features[-1])
+    mu, sigma, _ = model.encode_text(batch["text_feature"])
+    out["sampler"], eps = one(model.sampler, fused, mu, sigma)
+    z = mu[:, None, None, :] + eps * sigma[:, None, None, :]
+    skips = [
+        jnp.concatenate([rgb_features[level], depth_features[level]], -1)
+        for level in range(len(rgb_features) - 2, -1, -1)
+    ]
+    prior = batch["embodied_depth"] if config.has_embodied_prior else None
+    out["decoder_image_branch"], _ = one(
+        model.decoder, z, skips if config.decoder_skips else None, prior
+    )
+    out["decoder_text_branch"], _ = one(model.decoder, z)
+    return out
 
 
 def _cost(compiled, name: str) -> float | None:
@@ -57,7 +229,15 @@ def _cost(compiled, name: str) -> float | None:
     return float(value) if value is not None else None
 
 
-def bench(config_name: str, batch_size: int, repeats: int, compiler_options: dict | None):
+def bench(
+    config_name: str,
+    batch_size: int,
+    repeats: int,
+    compiler_options: dict | None,
+    *,
+    profile: bool = True,
+    breakdown: bool = False,
+):
     from ed_jax.models import model_config
     from ed_jax.train import schedules, steps, train_state
     from ed_jax.train.losses import LossConfig
@@ -111,6 +291,17 @@ def bench(config_name: str, batch_size: int, repeats: int, compiler_options: dic
             if flops and bytes_accessed
             else None,
         }
+        if profile:
+
+            def run(compiled=compiled):
+                nonlocal state
+                state, m = compiled(state, batch)
+                jax.block_until_ready(m)
+
+            out[kind]["op_time_fraction"] = op_time_fraction(compiled, run)
+    if breakdown and config.uses_text and config.use_esd and config.use_eff:
+        # A fresh model: the steps donated the arrays the first one shared with the state.
+        out["modules"] = module_breakdown(config, init_model(config, 0), batch)
     return out
 
 
@@ -122,31 +313,51 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--fast-compile", action="store_true", help="XLA CPU backend optimisation level 0"
     )
+    parser.add_argument(
+        "--no-profile", action="store_true", help="skip the profiled op-kind time shares"
+    )
+    parser.add_argument(
+        "--breakdown", action="store_true", help="also time each sub-network (slow to compile)"
+    )
     args = parser.parse_args(argv)
     from ed_jax.train.model_init import FAST_COMPILE_OPTIONS
 
     options = FAST_COMPILE_OPTIONS if args.fast_compile else None
     peak = matmul_peak_gflops()
-    bandwidth = memory_bandwidth_gbs()
+    bw = memory_bandwidth()
+    bandwidth, fresh = bw["sustained_gbs"], bw["fresh_gbs"]
     result = {
         "config": args.config,
         "batch_size": args.batch_size,
         "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "backend": jax.default_backend(),
         "devices": jax.device_count(),
         "fast_compile": bool(args.fast_compile),
         "matmul_peak_gflops": round(peak, 2),
         "memory_bandwidth_gbs": round(bandwidth, 2),
+        "fresh_output_bandwidth_gbs": round(fresh, 2),
+        "memory_bandwidth_detail": bw,
         "ridge_point_flops_per_byte": round(peak / bandwidth, 2),
-        "steps": bench(args.config, args.batch_size, args.repeats, options),
+        "steps": bench(
+            args.config,
+            args.batch_size,
+            args.repeats,
+            options,
+            profile=not args.no_profile,
+            breakdown=args.breakdown,
+        ),
     }
     for step in result["steps"].values():
-        if step["achieved_gflops"] is not None:
+        if step.get("achieved_gflops") is not None:
             step["fraction_of_peak"] = round(step["achieved_gflops"] / peak, 4)
-        if step["arithmetic_intensity"] is not None:
+        if step.get("arithmetic_intensity") is not None:
             roofline = min(peak, step["arithmetic_intensity"] * bandwidth)
             step["roofline_gflops"] = round(roofline, 2)
             step["fraction_of_roofline"] = round(step["achieved_gflops"] / roofline, 4)
+            fresh_roof = min(peak, step["arithmetic_intensity"] * fresh)
+            step["roofline_gflops_fresh_buffers"] = round(fresh_roof, 2)
+            step["bound"] = "memory" if roofline < peak else "compute"
     print(json.dumps(result, indent=2))
     return 0
 
