@@ -331,6 +331,9 @@ def main(argv=None) -> int:
         "batch_size": args.batch_size,
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(os.getloadavg()[0], 2),
+        # glibc.malloc.hugetlb=1 (set by the Makefile) backs XLA's fresh temporaries with huge
+        # pages: 1.25-1.45x faster steps here, since first-touch page faults bound the step.
+        "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
         "backend": jax.default_backend(),
         "devices": jax.device_count(),
         "fast_compile": bool(args.fast_compile),
