@@ -174,8 +174,10 @@ def _small() -> ExperimentConfig:
         data=DataConfig(num_train=400, num_eval=64),
         optimizer=OptimizerConfig(learning_rate=5e-4, end_learning_rate=5e-5),
         batch_size=4,
-        # 450 steps (was 300) still fit the 10-minute demo; on `val`: row 5 abs_rel 0.185,
-        # row 1 0.275 (ratio 0.67) against 0.262 / 0.355 (0.74) after 150 steps.
+        # 450 steps (was 300) fit the 10-minute demo on a machine with a 273 GFLOP/s matmul
+        # peak (414 s; 932 s on one with 86-127); on `val`: row 5 abs_rel 0.185, row 1 0.275
+        # (ratio 0.67) against 0.262 / 0.355 (0.74) after 150 steps. Synthetic data v2 (no car
+        # beside the camera): val 0.152 / 0.240 (0.63), test 0.139 / 0.232 (0.60).
         total_steps=450,
         p_text=0.1,
         log_every=10,
