@@ -13,12 +13,12 @@ from data_pipelines.synthetic_examples import (
 )
 from data_pipelines.synthetic_render import OWNER_GROUND, render_scene
 from data_pipelines.synthetic_scene import (
+    EGO_HALF_WIDTH,
     KITTI_CX,
     KITTI_CY,
     KITTI_FX,
     KITTI_FY,
     KITTI_IMAGE_SIZE,
-    EGO_HALF_WIDTH,
     LABEL_BUS,
     LABEL_CAR,
     LABEL_ROAD,

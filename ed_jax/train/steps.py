@@ -106,9 +106,7 @@ def make_train_steps(
         model = merge_model(graphdef, params, rest)
         gt = batch["depth"]
         if kind == "text":
-            depth, aux = model.text_branch(
-                batch["text_feature"], key, batch.get("embodied_depth")
-            )
+            depth, aux = model.text_branch(batch["text_feature"], key, batch.get("embodied_depth"))
             kl = text_kl_loss(aux["mu"], aux["log_var"])
             weight = loss_config.text_kl_weight
         else:
