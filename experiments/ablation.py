@@ -38,6 +38,31 @@ def markdown_table(rows: list[dict], split: str) -> str:
     return "\n".join(lines)
 
 
+def row_entry(row: int, config, workdir, out: dict, splits) -> dict:
+    """The ablation.json entry of one trained row (``out``: its ``run_experiment`` result)."""
+    entry = {
+        "row": row,
+        "flags": {f: bool(getattr(config.model, k)) for f, k in FLAGS},
+        "workdir": str(workdir),
+        "protocol": out[splits[0]]["protocol"],
+        "steps": config.total_steps,
+        "seed": config.seed,
+    }
+    for split in splits:
+        entry[split] = out[split]["metrics"]
+    return entry
+
+
+def write_tables(name: str, workdir, results: list[dict], splits) -> None:
+    """``workdir/ablation.json`` and ``workdir/ablation.md`` from the row entries."""
+    workdir = pathlib.Path(workdir)
+    (workdir / "ablation.json").write_text(json.dumps(results, indent=2) + "\n")
+    parts = [f"# Ablation (paper Table 6), preset `{name}`\n"]
+    for split in splits:
+        parts.append(f"## {split}\n\n{markdown_table(results, split)}\n")
+    (workdir / "ablation.md").write_text("\n".join(parts))
+
+
 def run_ablation(name: str, workdir, *, rows=(1, 2, 3, 4, 5), overrides=None, progress=True):
     """Trains the rows and writes ablation.md / ablation.json; returns the row dicts."""
     workdir = pathlib.Path(workdir)
@@ -51,22 +76,8 @@ def run_ablation(name: str, workdir, *, rows=(1, 2, 3, 4, 5), overrides=None, pr
             + ", ".join(f"{f}={getattr(config.model, k)}" for f, k in FLAGS)
         )
         out = run_experiment(config, workdir / f"row{row}", progress=progress)
-        entry = {
-            "row": row,
-            "flags": {f: bool(getattr(config.model, k)) for f, k in FLAGS},
-            "workdir": str(workdir / f"row{row}"),
-            "protocol": out[splits[0]]["protocol"],
-            "steps": config.total_steps,
-            "seed": config.seed,
-        }
-        for split in splits:
-            entry[split] = out[split]["metrics"]
-        results.append(entry)
-    (workdir / "ablation.json").write_text(json.dumps(results, indent=2) + "\n")
-    parts = [f"# Ablation (paper Table 6), preset `{name}`\n"]
-    for split in splits:
-        parts.append(f"## {split}\n\n{markdown_table(results, split)}\n")
-    (workdir / "ablation.md").write_text("\n".join(parts))
+        results.append(row_entry(row, config, workdir / f"row{row}", out, splits))
+    write_tables(name, workdir, results, splits)
     return results
 
 

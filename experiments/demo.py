@@ -9,18 +9,29 @@ caption and depth descriptions) and the image-only encoder–decoder (row 1). Bo
 are evaluated on ``test`` and on ``test_shifted`` (camera heights and pitches outside
 the training range), a table is printed and the figures' paths are listed. Runs
 resume when interrupted (rerun the same command).
+
+The two rows train at once, each in its own process (``python -m experiments.train``,
+output in ``DIR/row<k>.log``): a single run keeps 2 cores only ~70 % busy (compilation,
+tracing, evaluation and figures are partly single-threaded, and a train step runs just
+1.33x faster on 2 cores than on 1), so two side by side finish sooner than one after the
+other. ``--sequential`` trains them one after the other in this process instead; the
+results are the same either way (same seeds, data and step budget).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
+import subprocess
+import sys
 import time
 
 from ed_jax.eval.metrics import METRIC_NAMES
+from ed_jax.models import ablation_switches
 from experiments import cli
-from experiments.ablation import run_ablation
+from experiments.ablation import ablation_config, row_entry, run_ablation, write_tables
 from experiments.configs import parse_assignments
 from experiments.train import EVAL_SPLITS
 
@@ -39,12 +50,136 @@ def summary_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+class RowFailed(RuntimeError):
+    """A row's training process exited with an error (its log tail is in the message)."""
+
+
+def _last_step(workdir: pathlib.Path) -> int:
+    path = workdir / "metrics.jsonl"
+    if not path.exists():
+        return 0
+    step = 0
+    for line in path.read_text().splitlines():
+        try:
+            step = max(step, int(json.loads(line).get("step", 0)))
+        except (json.JSONDecodeError, ValueError, TypeError):
+            continue  # a line being written
+    return step
+
+
+def _start_worker(name: str, workdir: pathlib.Path, row: int, overrides: dict, log):
+    switches = {f"model.{k}": v for k, v in ablation_switches(row).items()}
+    sets = [f"{k}={json.dumps(v)}" for k, v in {**overrides, **switches}.items()]
+    command = [sys.executable, "-m", "experiments.train", "--config", name]
+    command += ["--workdir", str(workdir / f"row{row}"), "--no-progress"]
+    command += [arg for item in sets for arg in ("--set", item)]
+    log_path = workdir / f"row{row}.log"
+    with log_path.open("a") as out:
+        # The worker dies with this process, even when it is SIGKILLed (cli.die_with_parent);
+        # a rerun resumes every row from its last checkpoint.
+        process = subprocess.Popen(
+            command,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, cli.PARENT_PID_ENV: str(os.getpid())},
+        )
+    log(f"row {row}: training in a process of its own, output in {log_path}")
+    return process
+
+
+def train_rows_in_parallel(
+    name: str, workdir, rows, overrides: dict, *, poll_s: float = 30.0, log=print
+) -> list[dict]:
+    """Trains each Table 6 row in its own ``experiments.train`` process, all at once.
+
+    The row with the most parts (the last in ``rows``, the longest run) starts first and
+    renders the synthetic training examples; meanwhile this process renders the evaluation
+    splits, and the other rows start once the training examples are cached, so no example
+    is rendered twice.
+
+    Returns:
+      The rows' ablation entries (as :func:`experiments.ablation.run_ablation`).
+
+    Raises:
+      RowFailed: a process failed; the others are stopped (rerun to resume them).
+    """
+    from ed_jax.train import data_sources
+    from experiments.train import eval_splits_for
+
+    workdir = pathlib.Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    configs = {row: ablation_config(name, row, overrides) for row in rows}
+    first = configs[rows[-1]]
+    splits = eval_splits_for(first)
+    data = first.data
+    cached = {
+        "image_size": first.model.image_size,
+        "seed": data.seed,
+        "cache_dir": data.cache_dir or None,
+    }
+    train_examples = data_sources.synthetic_cache_path("train", data.num_train, **cached)
+    processes = {}
+
+    def check(row, p):
+        if p.poll() not in (None, 0):
+            tail = (workdir / f"row{row}.log").read_text().splitlines()[-15:]
+            raise RowFailed(
+                f"row {row} failed (exit {p.returncode}); last lines of "
+                f"{workdir / f'row{row}.log'}:\n" + "\n".join(tail)
+            )
+
+    try:
+        processes[rows[-1]] = _start_worker(name, workdir, rows[-1], overrides, log)
+        t = time.perf_counter()
+        for split in splits:
+            data_sources.synthetic_split(split, data.num_eval, **cached)
+        while not train_examples.is_file():
+            check(rows[-1], processes[rows[-1]])
+            if processes[rows[-1]].poll() == 0:
+                break
+            time.sleep(0.5)
+        log(f"data: train, {', '.join(splits)} ready in {time.perf_counter() - t:.1f} s")
+        for row in rows[:-1]:
+            processes[row] = _start_worker(name, workdir, row, overrides, log)
+        began = time.perf_counter()
+        while any(p.poll() is None for p in processes.values()):
+            time.sleep(poll_s)
+            for row, p in processes.items():
+                check(row, p)
+            status = " | ".join(
+                f"row {row}: "
+                + ("done" if p.poll() == 0 else f"step {_last_step(workdir / f'row{row}')}")
+                + f"/{first.total_steps}" * (p.poll() != 0)
+                for row, p in sorted(processes.items())
+            )
+            log(f"[{time.perf_counter() - began:4.0f} s] {status}")
+            sys.stdout.flush()
+    finally:
+        for p in processes.values():
+            if p.poll() is None:
+                p.terminate()
+                p.wait()
+    for row, p in processes.items():
+        check(row, p)
+    results = []
+    for row in rows:
+        out = json.loads((workdir / f"row{row}" / "final_metrics.json").read_text())
+        results.append(row_entry(row, configs[row], workdir / f"row{row}", out, splits))
+    write_tables(name, workdir, results, splits)
+    return results
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", default="runs/demo")
     parser.add_argument("--steps", type=int, default=None, help="override total_steps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--sequential",
+        action="store_true",
+        help="train the two rows one after the other in this process (default: at once)",
+    )
     args = parser.parse_args(argv)
     overrides = parse_assignments(args.set)
     if args.steps is not None:
@@ -53,9 +188,17 @@ def main(argv=None) -> int:
         overrides["total_steps"] = args.steps
     began = time.perf_counter()
     workdir = pathlib.Path(args.workdir)
-    results = run_ablation(
-        "small", workdir, rows=(1, 5), overrides=overrides, progress=not args.no_progress
-    )
+    if args.sequential:
+        results = run_ablation(
+            "small", workdir, rows=(1, 5), overrides=overrides, progress=not args.no_progress
+        )
+    else:
+        ablation_config("small", 5, overrides)  # a bad --set fails here, before any work
+        try:
+            results = train_rows_in_parallel("small", workdir, (1, 5), overrides)
+        except RowFailed as error:
+            print(f"demo: error: {error}", file=sys.stderr)
+            return 1
     by_row = {r["row"]: r for r in results}
     print()
     print(summary_table([by_row[5], by_row[1]]))

@@ -126,6 +126,19 @@ class Run:
             max_grad_norm=config.optimizer.max_grad_norm,
             mesh=self.mesh,
         )
+        self._predictors = {}
+
+    def predictor(self, batch_size: int):
+        """The run's :class:`~ed_jax.eval.inference.Predictor` for ``batch_size``.
+
+        One per batch size and run, so every split and figure reuses its compiled programs
+        (a fresh Predictor would trace and compile them again: ~10 s per program on 2 cores).
+        """
+        from ed_jax.eval.inference import Predictor
+
+        if batch_size not in self._predictors:
+            self._predictors[batch_size] = Predictor(self.graphdef, batch_size=batch_size)
+        return self._predictors[batch_size]
 
     def checkpointer(self, workdir: pathlib.Path):
         from ed_jax.train.checkpoints import Checkpointer
@@ -138,10 +151,9 @@ class Run:
 def evaluate_arrays(run: Run, state, arrays: dict) -> tuple[dict, np.ndarray]:
     """(metrics dict with protocol and count, predictions [N, H, W])."""
     from ed_jax.eval import protocols
-    from ed_jax.eval.inference import Predictor
 
     protocol = protocols.get_protocol(run.config.data.eval_protocol)
-    predictor = Predictor(run.graphdef, batch_size=min(8, len(arrays["image"])))
+    predictor = run.predictor(min(8, len(arrays["image"])))
     preds = predictor.image_depth(state, arrays)
     averager = protocols.evaluate_batch(protocol, preds, arrays["depth"])
     result = {
@@ -171,7 +183,6 @@ def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
       figure predictions [k, h, w] metres).
     """
     from ed_jax.eval import crops, protocols
-    from ed_jax.eval.inference import Predictor
     from ed_jax.eval.metrics import MetricAverager
     from ed_jax.train import kitti_source
 
@@ -182,7 +193,7 @@ def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
         raise ValueError(f"{split.name} has no frame with ground truth to score")
     examples = kitti_source.KittiExamples(split, config.model.image_size, full_depth=True)
     batch_size = min(8, len(indices))
-    predictor = Predictor(run.graphdef, batch_size=batch_size)
+    predictor = run.predictor(batch_size)
     keys = ["image", "depth", "embodied_depth"] + (
         ["text_feature"] if config.model.uses_text else []
     )
@@ -228,11 +239,11 @@ def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
 
 def write_figure(run: Run, state, arrays: dict, preds: np.ndarray, path: pathlib.Path, title: str):
     from ed_jax.eval.figures import save_result_figure
-    from ed_jax.eval.inference import Predictor, has_text
+    from ed_jax.eval.inference import has_text
 
     k = min(run.config.figure_examples, len(arrays["image"]))
     sub = {key: value[:k] for key, value in arrays.items()}
-    predictor = Predictor(run.graphdef, batch_size=k)
+    predictor = run.predictor(k)
     key = jax.random.key(run.config.seed + 1)
     text_depth = None
     if has_text(state):

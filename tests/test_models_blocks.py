@@ -290,3 +290,41 @@ def test_decoder_embodied_prior_starts_at_the_embodied_depth():
     assert float(depth[0, 0, 2]) > 70.0
     with pytest.raises(ValueError, match="prior_depth"):
         nnx.eval_shape(make)(z, None, jnp.zeros((1, 8, 8)))
+
+
+def test_prior_gate_scales_only_the_correction_and_starts_at_one_half():
+    def make(gate=True):
+        return DepthDecoder(
+            3, (8, 8, 4, 4, 4), (0, 0, 0, 0, 0), (1, 1, 1, 1, 1), 2.66,
+            min_depth=1e-3, max_depth=80.0, initial_depth=12.0, skip_channels=None,
+            embodied_prior=True, prior_gate=gate, rngs=nnx.Rngs(5),
+        )  # fmt: skip
+
+    z = jnp.asarray(RNG.normal(size=(2, 1, 2, 3)), jnp.float32)
+    prior = jnp.asarray(RNG.uniform(3.0, 70.0, size=(2, 16, 32)), jnp.float32)
+    fast = {"xla_backend_optimization_level": 0}
+
+    def run(z, prior):
+        gated, ungated = make(), make(gate=False)
+        text_logits = gated(z)[1]["depth_logits"]
+        _, gated_aux = gated(z, None, prior)
+        _, ungated_aux = ungated(z, None, prior)  # same seed: same head weights
+        offset = gated.prior_offset(prior)
+        return text_logits, gated_aux, ungated_aux["depth_logits"], offset
+
+    text_logits, aux, ungated_logits, offset = (
+        jax.jit(run).lower(z, prior).compile(compiler_options=fast)(z, prior)
+    )
+    np.testing.assert_allclose(aux["prior_gate"], 0.5, atol=1e-7)  # zero kernel and bias
+    initial = math.log((12.0 - 1e-3) / (80.0 - 12.0))
+    correction = np.asarray(ungated_logits) - np.asarray(offset) - initial
+    expected = initial + 0.5 * correction + np.asarray(offset)
+    np.testing.assert_allclose(aux["depth_logits"], expected, rtol=1e-5, atol=1e-5)
+    # The text branch (no prior) is the plain head: the gate never touches it.
+    np.testing.assert_allclose(text_logits, np.asarray(ungated_logits) - offset, atol=1e-5)
+    with pytest.raises(ValueError, match="prior_gate=True needs embodied_prior"):
+        DepthDecoder(
+            3, (8, 8, 4, 4, 4), (0, 0, 0, 0, 0), (1, 1, 1, 1, 1), 2.66,
+            min_depth=1e-3, max_depth=80.0, initial_depth=12.0, skip_channels=None,
+            embodied_prior=False, prior_gate=True, rngs=nnx.Rngs(5),
+        )  # fmt: skip

@@ -162,7 +162,7 @@ def test_parameter_counts_of_presets():
         model = nnx.eval_shape(lambda n=name: DepthModel(model_config(n), rngs=nnx.Rngs(0)))
         counts[name] = count_parameters(model)
     # The numbers documented in config.py's docstring.
-    assert counts == {"tiny": 108_233, "small": 2_139_799}, counts
+    assert counts == {"tiny": 108_233, "small": 2_007_086}, counts
     # The paper's text VAE: 1024→512→256→128, twice (mean and log-variance), with biases.
     vae = nnx.eval_shape(lambda: TextVAE(1024, (512, 256), 128, rngs=nnx.Rngs(0)))
     per_mlp = 1024 * 512 + 512 + 512 * 256 + 256 + 256 * 128 + 128
@@ -375,3 +375,31 @@ def test_small_preset_embodied_prior_only_with_the_embodied_depth_input():
     assert decoder_gain(5).shape == ()
     assert model_config("small").fusion_residual and not model_config("paper").fusion_residual
     assert not model_config("paper").has_embodied_prior
+
+
+def test_depth_encoder_widths_shape_the_depth_encoder_fusion_and_skips():
+    config = model_config("tiny", depth_encoder_widths=(2, 4, 4, 8, 12))
+    model = nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0)))
+    assert model.depth_encoder.patch_embed.kernel.shape == (3, 3, 2, 2)
+    assert model.rgb_encoder.patch_embed.kernel.shape == (3, 3, 3, 4)  # tiny's own widths
+    assert model.fusion.depth_qkv.kernel.shape == (12, 3 * config.fusion_dim)
+    # Decoder skips at 1/8, 1/4, 1/2, 1 carry RGB (16, 8, 8, 4) + depth (8, 4, 4, 2) channels.
+    skip_in = [p.kernel.shape[2] for p in model.decoder.skip_projections]
+    assert skip_in == [16 + 8, 8 + 4, 8 + 4, 4 + 2]
+    b, (h, w) = 2, config.image_size
+    rgb = jnp.zeros((b, h, w, 3))
+    depth = jnp.full((b, h, w), 10.0)
+    mu = sigma = jnp.ones((b, config.latent_dim))
+    out, _ = nnx.eval_shape(lambda m: m.image_branch(rgb, depth, mu, sigma), model)
+    assert out.shape == (b, h, w)
+
+    # Row 1 has no depth encoder: the setting changes nothing there.
+    def parameters(**overrides):
+        row1 = model_config("tiny", **ablation_switches(1), **overrides)
+        return count_parameters(nnx.eval_shape(lambda: DepthModel(row1, rngs=nnx.Rngs(0))))
+
+    assert parameters(depth_encoder_widths=(2, 4, 4, 8, 12)) == parameters()
+    with pytest.raises(ValueError, match="depth_encoder_widths"):
+        model_config("tiny", depth_encoder_widths=(2, 4, 6, 8, 12))  # 6 not divisible by 4
+    with pytest.raises(ValueError, match="depth_encoder_widths"):
+        model_config("tiny", depth_encoder_widths=(2, 4, 4, 8))

@@ -25,6 +25,14 @@ it can use the input at all. The term is an output-level skip connection: like t
 skips it is absent on the text branch, which keeps its ``initial_depth`` bias — unless
 ``text_branch_prior`` (ModelConfig) gives the text branch the same prior, so that both branches
 train the shared decoder's output as one thing, a correction to the embodied depth.
+
+Prior gate (``prior_gate``, our addition, with the prior only): the correction is scaled per
+pixel by a learned gate in (0, 1), ``logits = initial + gate · (head(x) − initial) + prior term``,
+with ``gate = sigmoid(conv3x3(x))`` starting at 1/2. Why: where the embodied depth is already
+right (the ground plane: abs_rel ~0.002 on the synthetic roads) the ungated correction stays a
+few per cent of speckle after a short run (RGB texture leaking through the skips), which cost
+more than the network gained elsewhere; a gate can close there and stay closed. The text branch
+(no prior) never uses the gate.
 """
 
 from __future__ import annotations
@@ -58,8 +66,11 @@ class DepthDecoder(nnx.Module):
         initial_depth: float,
         skip_channels: tuple[int, ...] | None,
         embodied_prior: bool = False,
+        prior_gate: bool = False,
         rngs: nnx.Rngs,
     ):
+        if prior_gate and not embodied_prior:
+            raise ValueError("prior_gate=True needs embodied_prior=True")
         self.latent_dim = latent_dim
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
@@ -109,6 +120,21 @@ class DepthDecoder(nnx.Module):
             bias_init=nnx.initializers.constant(self.initial_logit),
             rngs=rngs,
         )
+        # Created after the head so models without a gate keep their initial weights.
+        # Per-pixel trust in the correction (see the module docstring): zero kernel, zero bias,
+        # so every pixel starts at gate 1/2 and the gate opens or closes by learning.
+        self.prior_gate = (
+            nnx.Conv(
+                widths[-1],
+                1,
+                kernel_size=(3, 3),
+                padding="SAME",
+                kernel_init=nnx.initializers.zeros,
+                rngs=rngs,
+            )
+            if prior_gate
+            else None
+        )
 
     def __call__(
         self,
@@ -153,10 +179,15 @@ class DepthDecoder(nnx.Module):
                 x = x + self.skip_projections[level - 1](skips[level - 1])
             x = self.stages[level](x)
         logits = self.depth_head(x)[..., 0]  # [B, H, W]
+        aux = {}
         if prior_depth is not None:
+            if self.prior_gate is not None:
+                gate = jax.nn.sigmoid(self.prior_gate(x)[..., 0])  # [B, H, W] in (0, 1)
+                logits = self.initial_logit + gate * (logits - self.initial_logit)
+                aux["prior_gate"] = gate
             logits = logits + self.prior_gain[...] * self.prior_offset(prior_depth)
         depth = self.min_depth + (self.max_depth - self.min_depth) * jax.nn.sigmoid(logits)
-        return depth, {"depth_logits": logits}
+        return depth, {"depth_logits": logits, **aux}
 
     def prior_offset(self, prior_depth: jax.Array) -> jax.Array:
         """logit(prior) − initial logit [B, H, W]; 0 where the prior is invalid or not finite."""

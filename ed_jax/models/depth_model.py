@@ -103,15 +103,15 @@ class DepthModel(nnx.Module):
             if c.uses_text
             else None
         )
-        encoder_args = (c.encoder_widths, c.encoder_blocks, c.encoder_heads, c.ffn_expansion)
-        self.rgb_encoder = RestormerEncoder(3, *encoder_args, rngs=rngs)
+        blocks_heads = (c.encoder_blocks, c.encoder_heads, c.ffn_expansion)
+        self.rgb_encoder = RestormerEncoder(3, c.encoder_widths, *blocks_heads, rngs=rngs)
         self.depth_encoder = (
-            RestormerEncoder(EMBODIED_DEPTH_CHANNELS, *encoder_args, rngs=rngs)
+            RestormerEncoder(EMBODIED_DEPTH_CHANNELS, c.depth_widths, *blocks_heads, rngs=rngs)
             if c.use_esd
             else None
         )
         top = c.encoder_widths[-1]
-        depth_top = top if c.use_esd else 0
+        depth_top = c.depth_widths[-1] if c.use_esd else 0
         if c.use_eff:
             self.fusion = CrossModalityFusion(
                 top,
@@ -136,7 +136,8 @@ class DepthModel(nnx.Module):
         skip_channels = None
         if c.decoder_skips:
             per_level = c.encoder_widths[-2::-1]  # 1/8, 1/4, 1/2, 1
-            skip_channels = tuple(w * (2 if c.use_esd else 1) for w in per_level)
+            depth_per_level = c.depth_widths[-2::-1] if c.use_esd else (0,) * len(per_level)
+            skip_channels = tuple(w + dw for w, dw in zip(per_level, depth_per_level, strict=True))
         self.decoder = DepthDecoder(
             c.latent_dim,
             c.decoder_widths,
@@ -148,6 +149,7 @@ class DepthModel(nnx.Module):
             initial_depth=c.initial_depth,
             skip_channels=skip_channels,
             embodied_prior=c.has_embodied_prior,
+            prior_gate=c.prior_gate and c.has_embodied_prior,
             rngs=rngs,
         )
 

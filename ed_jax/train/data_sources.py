@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import pathlib
 
 import numpy as np
@@ -23,13 +24,27 @@ TRAIN_KEYS = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_of
 
 def default_cache_dir() -> pathlib.Path:
     """``~/.cache/ed_jax`` (or ``$ED_JAX_CACHE``)."""
-    import os
-
     return pathlib.Path(os.environ.get("ED_JAX_CACHE", pathlib.Path.home() / ".cache" / "ed_jax"))
 
 
 def _digest(payload: dict) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def synthetic_cache_path(
+    split: str,
+    num_examples: int,
+    *,
+    image_size: tuple[int, int],
+    seed: int = 0,
+    cache_dir: str | pathlib.Path | None = None,
+) -> pathlib.Path:
+    """The ``.npz`` file :func:`synthetic_split` caches these examples in (it may not exist)."""
+    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
+    key = _digest(
+        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 2}
+    )
+    return cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
 
 
 def synthetic_split(
@@ -56,11 +71,9 @@ def synthetic_split(
     from data_pipelines.synthetic_examples import generate_arrays
     from data_pipelines.synthetic_scene import SceneConfig
 
-    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
-    key = _digest(
-        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 2}
+    path = synthetic_cache_path(
+        split, num_examples, image_size=image_size, seed=seed, cache_dir=cache_dir
     )
-    path = cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as archive:
             return {k: archive[k] for k in archive.files}
@@ -74,7 +87,9 @@ def synthetic_split(
     )
     arrays = {k: (np.asarray(v, dtype=str) if v.dtype == object else v) for k, v in arrays.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    # A per-process name: two runs rendering the same split at once (the parallel demo, a
+    # sweep) must not write into one temporary file.
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     np.savez(tmp, **arrays)
     tmp.replace(path)  # never leave a half-written cache behind
     return arrays

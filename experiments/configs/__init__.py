@@ -159,10 +159,10 @@ def _tiny() -> ExperimentConfig:
 
 
 def _small() -> ExperimentConfig:
-    # The CPU demo budget (10 minutes for both models on 2 cores; 450 steps take ~3.5 min of
-    # training per model). These first choices were measured on `test` (later ones on `val`)
-    # after 150 steps of batch 8 (row 5): p_text 0.5 → abs_rel 0.317, p_text 0.1 → 0.254;
-    # lr 2e-3 with λ = 0.5 → 0.304; batch 4 × 300 steps, p_text 0.1 → 0.243 (in less time).
+    # The CPU demo budget (10 minutes for both models on 2 cores). These first choices were
+    # measured on `test` (later ones on `val`) after 150 steps of batch 8 (row 5): p_text 0.5
+    # → abs_rel 0.317, p_text 0.1 → 0.254; lr 2e-3 with λ = 0.5 → 0.304; batch 4 × 300
+    # steps, p_text 0.1 → 0.243 (in less time).
     # p_text 0.1 is also the WorDepth training script's default (alter_prob); the short run
     # needs a far larger rate than the paper's 3e-5. With the log-depth input, fusion residual
     # and embodied prior (ed_jax.models presets), measured on `val` after 150 steps: lr 1e-3
@@ -174,11 +174,12 @@ def _small() -> ExperimentConfig:
         data=DataConfig(num_train=400, num_eval=64),
         optimizer=OptimizerConfig(learning_rate=5e-4, end_learning_rate=5e-5),
         batch_size=4,
-        # 450 steps (was 300) fit the 10-minute demo on a machine with a 273 GFLOP/s matmul
-        # peak (414 s; 932 s on one with 86-127); on `val`: row 5 abs_rel 0.185, row 1 0.275
-        # (ratio 0.67) against 0.262 / 0.355 (0.74) after 150 steps. Synthetic data v2 (no car
-        # beside the camera): val 0.152 / 0.240 (0.63), test 0.139 / 0.232 (0.60).
-        total_steps=450,
+        # The step budget is what fits the 10-minute demo on 2 cores (rows 1 and 5 trained side
+        # by side, see experiments.demo). 450 steps took 414 s on a machine with a 273 GFLOP/s
+        # matmul peak but 720-800 s on one with 86-133, so the budget is 340. At 450 steps
+        # (test abs_rel, row 5 / row 1): 0.139 / 0.232 (ratio 0.60) with the model of the
+        # second session, 0.1296 / 0.2305 (0.56) with the current one.
+        total_steps=340,
         p_text=0.1,
         log_every=10,
         checkpoint_every=100,
