@@ -176,10 +176,10 @@ def _small() -> ExperimentConfig:
         batch_size=4,
         # The step budget is what fits the 10-minute demo on 2 cores (rows 1 and 5 trained side
         # by side, see experiments.demo). 450 steps took 414 s on a machine with a 273 GFLOP/s
-        # matmul peak but 720-800 s on one with 86-133, so the budget is 340. At 450 steps
-        # (test abs_rel, row 5 / row 1): 0.139 / 0.232 (ratio 0.60) with the model of the
-        # second session, 0.1296 / 0.2305 (0.56) with the current one.
-        total_steps=340,
+        # matmul peak but 720-800 s on one with 86-133; there 340 steps took 610 s, so the
+        # budget is 300. Test abs_rel, row 5 / row 1: 450 steps 0.1296 / 0.2305 (ratio 0.56),
+        # 340 steps 0.1374 / 0.2443 (0.56); the second session's model at 450: 0.139 / 0.232.
+        total_steps=300,
         p_text=0.1,
         log_every=10,
         checkpoint_every=100,
