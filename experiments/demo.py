@@ -118,6 +118,7 @@ def train_rows_in_parallel(
         "cache_dir": data.cache_dir or None,
     }
     train_examples = data_sources.synthetic_cache_path("train", data.num_train, **cached)
+    total = first.total_steps
     processes = {}
 
     def check(row, p):
@@ -146,13 +147,13 @@ def train_rows_in_parallel(
             time.sleep(poll_s)
             for row, p in processes.items():
                 check(row, p)
-            status = " | ".join(
-                f"row {row}: "
-                + ("done" if p.poll() == 0 else f"step {_last_step(workdir / f'row{row}')}")
-                + f"/{first.total_steps}" * (p.poll() != 0)
-                for row, p in sorted(processes.items())
-            )
-            log(f"[{time.perf_counter() - began:4.0f} s] {status}")
+            status = []
+            for row, p in sorted(processes.items()):
+                step = _last_step(workdir / f"row{row}")
+                status.append(
+                    f"row {row}: " + ("done" if p.poll() == 0 else f"step {step}/{total}")
+                )
+            log(f"[{time.perf_counter() - began:4.0f} s] " + " | ".join(status))
             sys.stdout.flush()
     finally:
         for p in processes.values():
@@ -174,7 +175,11 @@ def main(argv=None) -> int:
     parser.add_argument("--workdir", default="runs/demo")
     parser.add_argument("--steps", type=int, default=None, help="override total_steps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no tqdm bars with --sequential (side by side, a status line every 30 s is printed)",
+    )
     parser.add_argument(
         "--sequential",
         action="store_true",
