@@ -269,10 +269,10 @@ _PRESETS = {
         image_size=(96, 320),
         latent_dim=64,
         encoder_widths=(8, 16, 24, 48, 64),
-        # Levels 1 to 1/4 only convolve: Restormer blocks there cost most of the CPU step
-        # and add little at 96x320. Measured (row 5, 450 steps): dropping the 1/4-level block
-        # (was (0, 0, 1, 1, 2)) makes the image step 25 % faster at val abs_rel 0.1556 vs
-        # 0.1518 and test 0.1337 vs 0.1389.
+        # The full-, 1/2- and 1/4-resolution levels only convolve: Restormer blocks there cost
+        # most of the CPU step and add little at 96x320. Measured (row 5, 450 steps): dropping
+        # the 1/4-level block (was (0, 0, 1, 1, 2)) makes the image step 25 % faster at val
+        # abs_rel 0.1556 vs 0.1518 and test 0.1337 vs 0.1389.
         encoder_blocks=(0, 0, 0, 1, 2),
         # The embodied depth (two smooth channels) needs fewer features than RGB: half the
         # widths. Measured in the demo (450 steps): row 5 test abs_rel 0.1296 vs 0.1307 with
