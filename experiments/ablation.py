@@ -22,10 +22,15 @@ from experiments.train import eval_splits_for, run_experiment
 FLAGS = (("ESD", "use_esd"), ("EFF", "use_eff"), ("TD", "use_td"), ("DD", "use_dd"))
 
 
+def ablation_overrides(row: int, overrides: dict | None = None) -> dict:
+    """Dotted overrides of Table 6 row ``row``: ``overrides`` with the row's switches on top."""
+    switches = {f"model.{k}": v for k, v in ablation_switches(row).items()}
+    return {**(overrides or {}), **switches}
+
+
 def ablation_config(name: str, row: int, overrides: dict | None = None):
     """Preset ``name`` with Table 6 row ``row``'s switches (other overrides applied first)."""
-    switches = {f"model.{k}": v for k, v in ablation_switches(row).items()}
-    return get_config(name, {**(overrides or {}), **switches})
+    return get_config(name, ablation_overrides(row, overrides))
 
 
 def markdown_table(rows: list[dict], split: str) -> str:

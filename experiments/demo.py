@@ -29,9 +29,14 @@ import sys
 import time
 
 from ed_jax.eval.metrics import METRIC_NAMES
-from ed_jax.models import ablation_switches
 from experiments import cli
-from experiments.ablation import ablation_config, row_entry, run_ablation, write_tables
+from experiments.ablation import (
+    ablation_config,
+    ablation_overrides,
+    row_entry,
+    run_ablation,
+    write_tables,
+)
 from experiments.configs import parse_assignments
 from experiments.train import EVAL_SPLITS
 
@@ -68,8 +73,8 @@ def _last_step(workdir: pathlib.Path) -> int:
 
 
 def _start_worker(name: str, workdir: pathlib.Path, row: int, overrides: dict, log):
-    switches = {f"model.{k}": v for k, v in ablation_switches(row).items()}
-    sets = [f"{k}={json.dumps(v)}" for k, v in {**overrides, **switches}.items()]
+    # The same overrides ablation_config applies, so the worker builds exactly that config.
+    sets = [f"{k}={json.dumps(v)}" for k, v in ablation_overrides(row, overrides).items()]
     command = [sys.executable, "-m", "experiments.train", "--config", name]
     command += ["--workdir", str(workdir / f"row{row}"), "--no-progress"]
     command += [arg for item in sets for arg in ("--set", item)]
@@ -106,9 +111,10 @@ def train_rows_in_parallel(
     from ed_jax.train import data_sources
     from experiments.train import eval_splits_for
 
+    # Built first: a bad override fails here with its ValueError, before anything is written.
+    configs = {row: ablation_config(name, row, overrides) for row in rows}
     workdir = pathlib.Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    configs = {row: ablation_config(name, row, overrides) for row in rows}
     first = configs[rows[-1]]
     splits = eval_splits_for(first)
     data = first.data
@@ -198,7 +204,6 @@ def main(argv=None) -> int:
             "small", workdir, rows=(1, 5), overrides=overrides, progress=not args.no_progress
         )
     else:
-        ablation_config("small", 5, overrides)  # a bad --set fails here, before any work
         try:
             results = train_rows_in_parallel("small", workdir, (1, 5), overrides)
         except RowFailed as error:
