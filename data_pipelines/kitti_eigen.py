@@ -88,8 +88,12 @@ class KittiEigenConfig(tfds.core.BuilderConfig):
 class KittiEigen(tfds.core.GeneratorBasedBuilder):
     """KITTI raw, Eigen split (23,158 train / 697 test lines, 652 with ground truth)."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "First release."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "First release.",
+        "1.1.0": "embodied depth: upright objects cut by the bottom border take the bottom"
+        " row's plane depth (their contact lies below the image), not an inpainted one.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         KittiEigenConfig(name="default", description="Images, depth and camera."),

@@ -48,11 +48,13 @@ class SyntheticRoadsConfig(tfds.core.BuilderConfig):
 class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
     """Procedural road scenes with exact depth, labels, instances, camera and ground plane."""
 
-    VERSION = tfds.core.Version("1.1.0")
+    VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "First release.",
         "1.1.0": "Cars parked in the camera's own lane stand >= 7 m ahead (they could surround"
         " the camera).",
+        "1.2.0": "embodied depth: upright objects cut by the bottom border take the bottom"
+        " row's plane depth (their contact lies below the image), not an inpainted one.",
     }
     BUILDER_CONFIGS = [
         SyntheticRoadsConfig(name="default", description="96 x 320, the CPU training size."),

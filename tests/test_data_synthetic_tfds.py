@@ -6,13 +6,15 @@ import tensorflow_datasets as tfds
 import data_pipelines  # noqa: F401  (registers the builders)
 from data_pipelines.input_pipeline import make_input_pipeline
 from data_pipelines.synthetic_examples import generate_example
+from data_pipelines.synthetic_roads import SyntheticRoads
 from data_pipelines.synthetic_scene import SceneConfig
 
 
 def test_data_source_builds_and_reads_the_tiny_config(tmp_path):
     source = tfds.data_source("synthetic_roads/tiny", split="test_shifted", data_dir=tmp_path)
     assert len(source) == 4
-    assert list((tmp_path / "synthetic_roads" / "tiny" / "1.1.0").glob("*.array_record*"))
+    version = str(SyntheticRoads.VERSION)
+    assert list((tmp_path / "synthetic_roads" / "tiny" / version).glob("*.array_record*"))
     stored = source[2]
     assert stored["index"] == 2
     fresh = generate_example(2, split="test_shifted", config=SceneConfig(image_size=(48, 160)))

@@ -194,6 +194,31 @@ def test_extend_ground_on_its_own():
     assert out[0].sum() == 0 and out[1:5, 0].sum() == 0
 
 
+def test_objects_cut_by_the_bottom_border_stand_on_the_bottom_rows_plane_depth():
+    # A pole in columns 1-2 reaches the bottom row: its contact is hidden below the image.
+    ground = np.zeros((6, 4), np.float32)
+    ground[5] = [10, 0, 0, 13]
+    surface = np.tile(np.array([[10, 11, 12, 13]], np.float32), (6, 1))
+    vertical = np.zeros((6, 4), bool)
+    vertical[2:6, 1:3] = True
+    segments = segments_from(np.where(vertical, CAR, ROAD).astype(np.uint8), None)
+    out = extend_ground(ground, vertical, segments, surface=surface)
+    np.testing.assert_array_equal(out[2:6, 1:3], np.array([[11, 12]] * 4, np.float32))
+    # Without the plane depth there is no contact: rule 0 is skipped, the pole stays empty.
+    assert extend_ground(ground, vertical, segments)[2:6, 1:3].sum() == 0
+    # The full pipeline applies rule 0 too: the pole takes the plane depth of the bottom row.
+    normal, offset = np.array([0.0, 1.0, 0.0]), 1.5
+    plane = analytic_plane_depth(K, normal, offset, H, W)
+    labels = planar_labels(plane)
+    labels[H // 2 :, 10:13] = CAR
+    stages = embodied_depth_stages(K, normal, offset, labels)
+    np.testing.assert_allclose(
+        stages.extended_ground[H // 2 :, 10:13],
+        np.broadcast_to(plane[H - 1, 10:13], (H - H // 2, 3)),
+        rtol=1e-5,
+    )
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

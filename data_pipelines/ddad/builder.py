@@ -136,8 +136,12 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
       **kwargs: ``tfds.core.GeneratorBasedBuilder`` arguments (config, data_dir, ...).
     """
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "DGP reader, LiDAR ground truth, embodied depth, captions."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "DGP reader, LiDAR ground truth, embodied depth, captions.",
+        "1.1.0": "embodied depth: upright objects cut by the bottom border take the bottom"
+        " row's plane depth (their contact lies below the image), not an inpainted one.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         DdadConfig(name="default", description="Cameras 01/05/06/09, 384×640, embodied, text."),

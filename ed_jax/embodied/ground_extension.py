@@ -5,6 +5,13 @@ planar-ground assumption its visible surface is, column by column, about as far 
 contact point. So the contact depth is propagated upward along each column through the
 object. One bottom-up sweep over the rows applies, to each row, in this order:
 
+0. **Contact below the image** (bottom row only): an upright pixel in the bottom row (a
+   pole, a pedestrian or a car cut by the image border) stands on ground hidden below the
+   image, nearer than the ground the bottom row would see; it takes that row's plane depth,
+   the upper bound of its depth. Without this rule such objects inherit nothing and are
+   inpainted from whatever surrounds them, often the far background (on the synthetic roads'
+   `test` split: poles abs_rel 0.55 → 0.31, persons 0.12 → 0.05, the scene 0.129 → 0.123).
+
 1. **Contact / same object below**: an upright pixel directly above a ground pixel with
    valid depth takes that depth (its contact point); one directly above a pixel of its own
    segment takes that pixel's depth (the contact propagates up the column).
@@ -103,6 +110,15 @@ def extend_row(r, vertical, segment, out):
         _interpolate_runs(r, lo, hi, vertical, segment, out)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def contact_below_image(surface, vertical, out):
+    """Rule 0: upright pixels of the bottom row take the bottom row's plane depth."""
+    r = out.shape[0] - 1
+    for c in range(out.shape[1]):
+        if vertical[r, c]:
+            out[r, c] = surface[r, c]
+
+
 @numba.njit(cache=True, nogil=True)
 def extend_ground_kernel(vertical, segment, out):
     """Applies rules 1-3 in place, bottom row first.
@@ -138,6 +154,7 @@ def extend_frame(labels, table, surface, segment, codes, vertical, extended):
     file that holds a compiled function."""
     rows = labels.shape[0]
     split_row(rows - 1, labels, table, surface, codes, vertical, extended)
+    contact_below_image(surface, vertical, extended)
     for r in range(rows - 2, -1, -1):
         split_row(r, labels, table, surface, codes, vertical, extended)
         extend_row(r, vertical, segment, extended)
@@ -158,7 +175,11 @@ def segments_from(labels: np.ndarray, instances: np.ndarray | None) -> np.ndarra
 
 
 def extend_ground(
-    ground_depth: np.ndarray, vertical: np.ndarray, segments: np.ndarray
+    ground_depth: np.ndarray,
+    vertical: np.ndarray,
+    segments: np.ndarray,
+    *,
+    surface: np.ndarray | None = None,
 ) -> np.ndarray:
     """Ground depth extended to upright objects.
 
@@ -168,6 +189,9 @@ def extend_ground(
         vertical: bool, shape of ``ground_depth``: upright-object pixels.
         segments: integers, shape of ``ground_depth``: object id per pixel (see
             :func:`segments_from`).
+        surface: None, or float metres of the shape of ``ground_depth``: the plane depth of
+            every pixel (0 = the ray misses the plane). Given, upright pixels of the bottom
+            row take it (rule 0: their contact lies below the image); None skips rule 0.
 
     Returns:
         float32, shape of ``ground_depth``: the ground depth plus the depth each upright pixel
@@ -178,7 +202,11 @@ def extend_ground(
     segments = np.asarray(segments)
     if ground_depth.ndim not in (2, 3):
         raise ValueError(f"ground_depth must be [H, W] or [B, H, W], got {ground_depth.shape}")
-    for name, array in (("vertical", vertical), ("segments", segments)):
+    checked = [("vertical", vertical), ("segments", segments)]
+    if surface is not None:
+        surface = np.asarray(surface, dtype=np.float32)
+        checked.append(("surface", surface))
+    for name, array in checked:
         if array.shape != ground_depth.shape:
             raise ValueError(
                 f"{name} must have the shape of ground_depth {ground_depth.shape}, "
@@ -187,12 +215,15 @@ def extend_ground(
     if not np.issubdtype(segments.dtype, np.integer):
         raise ValueError(f"segments must be integers, got dtype {segments.dtype}")
     if ground_depth.ndim == 3:
+        surfaces = [None] * len(ground_depth) if surface is None else surface
         return np.stack(
             [
-                extend_ground(g, v, s)
-                for g, v, s in zip(ground_depth, vertical, segments, strict=True)
+                extend_ground(g, v, s, surface=p)
+                for g, v, s, p in zip(ground_depth, vertical, segments, surfaces, strict=True)
             ]
         )
     extended = np.where(vertical, np.float32(0), ground_depth)
+    if surface is not None:
+        contact_below_image(surface, vertical, extended)
     extend_ground_kernel(np.ascontiguousarray(vertical), np.ascontiguousarray(segments), extended)
     return extended

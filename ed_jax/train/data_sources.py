@@ -42,7 +42,7 @@ def synthetic_cache_path(
     """The ``.npz`` file :func:`synthetic_split` caches these examples in (it may not exist)."""
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
     key = _digest(
-        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 2}
+        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 3}
     )
     return cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
 
