@@ -53,6 +53,13 @@ def test_config_json_round_trip():
     config = configs.get_config("small", {"model.use_dd": False, "loss.silog_form": "paper"})
     data = json.loads(json.dumps(configs.to_dict(config)))
     assert configs.config_from_dict(data) == config
+    # A setting this version does not know is an error, not silently dropped ...
+    data["model"]["rgb_skip_full_resolution"] = False
+    with pytest.raises(ValueError, match=r"model\.rgb_skip_full_resolution"):
+        configs.config_from_dict(data)
+    # ... while a missing one takes its default (what runs written before it was added used).
+    del data["model"]["rgb_skip_full_resolution"], data["model"]["prior_gate"]
+    assert configs.config_from_dict(data).model.prior_gate is False
 
 
 def test_sweeps_take_the_product_of_named_generators():

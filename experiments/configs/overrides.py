@@ -134,9 +134,21 @@ def to_dict(config) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
-def from_dict(cls, data: dict):
-    """Rebuilds config class ``cls`` from :func:`to_dict` output (type-checked)."""
+def from_dict(cls, data: dict, *, prefix: str = ""):
+    """Rebuilds config class ``cls`` from :func:`to_dict` output (type-checked).
+
+    Missing keys take the field's default (a setting added later defaults to the old
+    behaviour); an unknown key is an error, never silently dropped: it is a typo or a setting
+    this version does not have, and the run it describes could not be rebuilt faithfully.
+    """
     hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown config key(s) {[prefix + k for k in unknown]} for {cls.__name__} "
+            "(a typo, or written by another version of ed_jax?)"
+        )
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in data:
@@ -144,7 +156,7 @@ def from_dict(cls, data: dict):
         value = data[f.name]
         annotation = hints[f.name]
         if dataclasses.is_dataclass(annotation) and isinstance(value, dict):
-            kwargs[f.name] = from_dict(annotation, value)
+            kwargs[f.name] = from_dict(annotation, value, prefix=f"{prefix}{f.name}.")
         else:
             kwargs[f.name] = _coerce(value, annotation, f.name)
     return cls(**kwargs)
