@@ -162,7 +162,7 @@ def test_parameter_counts_of_presets():
         model = nnx.eval_shape(lambda n=name: DepthModel(model_config(n), rngs=nnx.Rngs(0)))
         counts[name] = count_parameters(model)
     # The numbers documented in config.py's docstring.
-    assert counts == {"tiny": 108_233, "small": 2_007_086}, counts
+    assert counts == {"tiny": 108_233, "small": 2_007_022}, counts
     # The paper's text VAE: 1024→512→256→128, twice (mean and log-variance), with biases.
     vae = nnx.eval_shape(lambda: TextVAE(1024, (512, 256), 128, rngs=nnx.Rngs(0)))
     per_mlp = 1024 * 512 + 512 + 512 * 256 + 256 + 256 * 128 + 128
@@ -375,6 +375,26 @@ def test_small_preset_embodied_prior_only_with_the_embodied_depth_input():
     assert decoder_gain(5).shape == ()
     assert model_config("small").fusion_residual and not model_config("paper").fusion_residual
     assert not model_config("paper").has_embodied_prior
+
+
+def test_rgb_skip_scales_choose_which_decoder_skips_carry_rgb_features():
+    config = model_config("tiny", rgb_skip_scales=(8, 4, 2))
+    model = nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0)))
+    # 1/8, 1/4, 1/2 carry RGB (16, 8, 8) + depth (16, 8, 8); full resolution depth (4) only.
+    skip_in = [p.kernel.shape[2] for p in model.decoder.skip_projections]
+    assert skip_in == [16 + 16, 8 + 8, 8 + 8, 4]
+    b, (h, w) = 2, config.image_size
+    rgb = jnp.zeros((b, h, w, 3))
+    depth = jnp.full((b, h, w), 10.0)
+    mu = sigma = jnp.ones((b, config.latent_dim))
+    out, _ = nnx.eval_shape(lambda m: m.image_branch(rgb, depth, mu, sigma), model)
+    assert out.shape == (b, h, w)
+    # Without the embodied depth every skip is the RGB one, whatever the setting.
+    row1 = model_config("tiny", **ablation_switches(1), rgb_skip_scales=())
+    skips = nnx.eval_shape(lambda: DepthModel(row1, rngs=nnx.Rngs(0))).decoder.skip_projections
+    assert [p.kernel.shape[2] for p in skips] == [16, 8, 8, 4]
+    with pytest.raises(ValueError, match="rgb_skip_scales"):
+        model_config("tiny", rgb_skip_scales=(16,))
 
 
 def test_depth_encoder_widths_shape_the_depth_encoder_fusion_and_skips():

@@ -6,7 +6,7 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 108,233; ``small`` 2,007,086; ``paper`` 96,392,901 (the embodied-depth encoder reads
+``tiny`` 108,233; ``small`` 2,007,022; ``paper`` 96,392,901 (the embodied-depth encoder reads
 2 channels: log depth and validity).
 """
 
@@ -18,6 +18,8 @@ import dataclasses
 NUM_LEVELS = 5
 #: Total downsampling factor between the input image and the latent grid.
 LATENT_STRIDE = 2 ** (NUM_LEVELS - 1)
+#: Downsampling factors of the decoder's skip connections, coarsest first (1/8 … 1).
+SKIP_SCALES = tuple(2**level for level in range(NUM_LEVELS - 2, -1, -1))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -53,6 +55,9 @@ class ModelConfig:
         decoder_heads: MDTA heads per decoder level (1/16 first).
         decoder_skips: add encoder features to the decoder on the image branch only (the text
             branch never sees them, so the decoder weights are truly shared).
+        rgb_skip_scales: with use_esd, the decoder skips (scales 8, 4, 2, 1 = 1/8 … full
+            resolution) that carry the RGB encoder's features as well as the embodied depth's;
+            the others carry the embodied depth's only. Without use_esd every skip is RGB.
         embodied_prior: the image branch's output logits start from the embodied depth's
             (a learnable-gain output skip, see ``ed_jax.models.decoder``); acts only with
             use_esd (rows without the embodied depth input have no prior), so one preset
@@ -99,6 +104,7 @@ class ModelConfig:
     decoder_blocks: tuple[int, ...] = (4, 8, 6, 6, 4)
     decoder_heads: tuple[int, ...] = (8, 8, 4, 2, 1)
     decoder_skips: bool = True
+    rgb_skip_scales: tuple[int, ...] = (8, 4, 2, 1)
     embodied_prior: bool = False
     text_branch_prior: bool = False
     prior_gate: bool = False
@@ -155,6 +161,12 @@ class ModelConfig:
                 f"min_depth={self.min_depth!r}, initial_depth={self.initial_depth!r}, "
                 f"max_depth={self.max_depth!r}"
             )
+        if not isinstance(self.rgb_skip_scales, tuple | list) or not set(
+            self.rgb_skip_scales
+        ) <= set(SKIP_SCALES):
+            raise ValueError(
+                f"rgb_skip_scales must be a subset of {SKIP_SCALES}, got {self.rgb_skip_scales!r}"
+            )
         if self.text_branch_prior and not self.embodied_prior:
             raise ValueError("text_branch_prior=True needs embodied_prior=True")
         if self.prior_gate and not self.embodied_prior:
@@ -181,6 +193,10 @@ class ModelConfig:
     def depth_widths(self) -> tuple[int, ...]:
         """Channels of the embodied-depth encoder's levels (``encoder_widths`` by default)."""
         return tuple(self.depth_encoder_widths or self.encoder_widths)
+
+    def skip_has_rgb(self, scale: int) -> bool:
+        """Whether the decoder skip at 1/``scale`` carries RGB features (see rgb_skip_scales)."""
+        return not self.use_esd or scale in self.rgb_skip_scales
 
     @property
     def latent_grid(self) -> tuple[int, int]:
@@ -294,6 +310,11 @@ _PRESETS = {
         embodied_prior=True,
         # Row 5, 450 steps: val abs_rel 0.1556 → 0.1476, test 0.1337 → 0.1307 with the gate.
         prior_gate=True,
+        # No RGB features in the full-resolution skip: there they added RGB texture as speckle
+        # to the correction of the embodied depth (road abs_rel 0.001 → ~0.02). Row 5, 300 steps,
+        # lr 1e-3, val abs_rel: seed 0 0.1375 → 0.1335, seed 1 0.1349 → 0.1278; dropping the
+        # 1/2-level RGB skip as well: 0.1386 (seed 0).
+        rgb_skip_scales=(8, 4, 2),
     ),
     # KITTI KB crop 352x1216, d=128; the dataclass defaults are the paper setting.
     "paper": dict(image_size=(352, 1216)),

@@ -14,7 +14,8 @@ Ablation rows of the paper's Table 6 (``ModelConfig`` switches ESD, EFF, TD, DD)
    ``decoder``. No ``depth_encoder`` (None), no ``text_vae`` (None); mu and sigma are ignored
    (mu = 0, sigma = 1 implicitly); ``text_branch`` raises. Embodied depth is ignored.
 2. ESD — as row 1 plus ``depth_encoder`` on the embodied scene depth; ``fusion`` concatenates
-   the two 1/16 feature maps (no parameters); decoder skips carry both encoders' features.
+   the two 1/16 feature maps (no parameters); decoder skips carry both encoders' features
+   (the RGB ones only at the scales in ``rgb_skip_scales``).
 3. ESD + EFF — ``fusion`` is the exchanged-query cross-attention (parameters ``rgb_qkv``,
    ``depth_qkv``; attention maps in aux). Still no text.
 4. ESD + EFF + TD — adds ``text_vae``; the sampler is conditioned on (mu, sigma) and
@@ -34,7 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ed_jax.models.config import LATENT_STRIDE, ModelConfig
+from ed_jax.models.config import LATENT_STRIDE, SKIP_SCALES, ModelConfig
 from ed_jax.models.decoder import DepthDecoder
 from ed_jax.models.encoders import (
     EMBODIED_DEPTH_CHANNELS,
@@ -135,7 +136,10 @@ class DepthModel(nnx.Module):
         )
         skip_channels = None
         if c.decoder_skips:
-            per_level = c.encoder_widths[-2::-1]  # 1/8, 1/4, 1/2, 1
+            per_level = [
+                w if c.skip_has_rgb(scale) else 0
+                for w, scale in zip(c.encoder_widths[-2::-1], SKIP_SCALES, strict=True)
+            ]  # 1/8, 1/4, 1/2, 1
             depth_per_level = c.depth_widths[-2::-1] if c.use_esd else (0,) * len(per_level)
             skip_channels = tuple(w + dw for w, dw in zip(per_level, depth_per_level, strict=True))
         self.decoder = DepthDecoder(
@@ -251,7 +255,7 @@ class DepthModel(nnx.Module):
         if c.decoder_skips:
             skips = []
             for level in range(len(rgb_features) - 2, -1, -1):  # 1/8, 1/4, 1/2, 1
-                maps = [rgb_features[level]]
+                maps = [rgb_features[level]] if c.skip_has_rgb(2**level) else []
                 if depth_features is not None:
                     maps.append(depth_features[level])
                 skips.append(jnp.concatenate(maps, axis=-1))

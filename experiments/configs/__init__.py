@@ -168,11 +168,14 @@ def _small() -> ExperimentConfig:
     # and embodied prior (ed_jax.models presets), measured on `val` after 150 steps: lr 1e-3
     # → row 5 abs_rel 0.283, row 1 0.371; lr 5e-4 → 0.262 and 0.355 (better for both);
     # lr 2e-3 → row 5 0.401; SiLog λ = 0.5 instead of 0.85 → no gain (0.344 vs 0.341).
+    # At the 300-step budget the best rate is 1e-3 for both rows (val abs_rel, row 5 / row 1;
+    # model of the third session): 5e-4 → 0.1659 / 0.2478, 1e-3 → 0.1438 / 0.2377, 2e-3 →
+    # 0.1537 / 0.2441. An end rate of 1e-4 instead of 5e-5: no change (0.1339 vs 0.1335).
     return ExperimentConfig(
         name="small",
         model=model_config("small"),
         data=DataConfig(num_train=400, num_eval=64),
-        optimizer=OptimizerConfig(learning_rate=5e-4, end_learning_rate=5e-5),
+        optimizer=OptimizerConfig(learning_rate=1e-3, end_learning_rate=5e-5),
         batch_size=4,
         # The step budget is what fits the 10-minute demo on 2 cores (rows 1 and 5 trained side
         # by side, see experiments.demo). 450 steps took 414 s on a machine with a 273 GFLOP/s
