@@ -87,7 +87,7 @@ def run_ablation(name: str, workdir, *, rows=(1, 2, 3, 4, 5), overrides=None, pr
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", required=True)
     parser.add_argument("--workdir", required=True)
     parser.add_argument("--rows", default="1,2,3,4,5", help="comma-separated Table 6 rows")

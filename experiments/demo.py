@@ -177,7 +177,7 @@ def train_rows_in_parallel(
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--workdir", default="runs/demo")
     parser.add_argument("--steps", type=int, default=None, help="override total_steps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

@@ -175,7 +175,7 @@ def save_figure(path, rgb, embodied, depth, std, config, text: str):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--image", required=True)
     parser.add_argument("--camera", required=True, help="camera JSON or KITTI calibration")
     group = parser.add_mutually_exclusive_group(required=True)

@@ -58,7 +58,7 @@ def run_sweep(name: str, sweeps: list[str], workdir, *, base=None, split="test",
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", required=True)
     parser.add_argument("--sweep", required=True, help="comma-separated sweep names")
     parser.add_argument("--workdir", required=True)

@@ -424,7 +424,7 @@ def format_metrics_table(rows: list[tuple[str, dict]]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", required=True, help="preset: tiny, small or paper")
     parser.add_argument("--workdir", required=True, help="run directory (resumed if it exists)")
     parser.add_argument(

@@ -54,7 +54,7 @@ def measure(K, normal, offset, height: int, width: int, runs: int) -> dict:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=50)
     args = parser.parse_args(argv)
     if args.runs < 20:
