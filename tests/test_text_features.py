@@ -111,3 +111,30 @@ def test_settings_flag_and_validation(encoder_and_tokenizer, tmp_path):
             TextEncoderSettings(preset="vit_b32", weights=str(tmp_path / "tiny.npz")),
             rngs=nnx.Rngs(1),
         )
+
+
+def test_a_save_that_fails_midway_keeps_the_previous_cache(encoder_and_tokenizer, tmp_path):
+    encoder, tokenizer = encoder_and_tokenizer
+    path = tmp_path / "features.npz"
+    old = cache_text_features(path, ["a", "b"], TEXTS[:2], encoder, tokenizer)
+    before = path.read_bytes()
+    new = TextFeatureCache(
+        keys=np.array(["c"]), texts=np.array([TEXTS[2]]), features=np.ones((1, 3), np.float32),
+        fingerprint=old.fingerprint,
+    )  # fmt: skip
+
+    class Killed(Exception):
+        pass
+
+    def savez_then_die(file, **arrays):
+        file.write(b"PK\x03\x04 half an archive")
+        raise Killed
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(np, "savez", savez_then_die)
+        with pytest.raises(Killed):
+            new.save(path)
+    assert path.read_bytes() == before  # the old cache, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["features.npz"]  # no temporary left
+    new.save(path)
+    assert TextFeatureCache.load(path).keys.tolist() == ["c"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import pathlib
 from collections.abc import Callable, Sequence
 
@@ -170,14 +171,26 @@ class TextFeatureCache:
         return self.features[rows]
 
     def save(self, path: str | pathlib.Path) -> None:
-        """Writes an `.npz` (strings stored as Unicode arrays: readable without pickle)."""
-        np.savez(
-            path,
-            keys=np.asarray(self.keys, dtype=str),
-            texts=np.asarray(self.texts, dtype=str),
-            features=self.features.astype(np.float32),
-            fingerprint=np.asarray(self.fingerprint),
-        )
+        """Writes an `.npz` (strings stored as Unicode arrays: readable without pickle).
+
+        The archive goes to a per-process temporary file first and replaces `path` in one
+        rename, so a run killed while writing leaves the previous cache (or none), never a
+        truncated one, and two runs writing the same cache do not interleave.
+        """
+        path = pathlib.Path(path)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as file:  # a file object: np.savez adds no ".npz" suffix
+                np.savez(
+                    file,
+                    keys=np.asarray(self.keys, dtype=str),
+                    texts=np.asarray(self.texts, dtype=str),
+                    features=self.features.astype(np.float32),
+                    fingerprint=np.asarray(self.fingerprint),
+                )
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | pathlib.Path, *, fingerprint: str | None = None) -> TextFeatureCache:
