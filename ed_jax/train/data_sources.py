@@ -27,7 +27,8 @@ def default_cache_dir() -> pathlib.Path:
     return pathlib.Path(os.environ.get("ED_JAX_CACHE", pathlib.Path.home() / ".cache" / "ed_jax"))
 
 
-def _digest(payload: dict) -> str:
+def cache_key(payload: dict) -> str:
+    """16 hex digits naming a cache file: sha256 of ``payload`` as sorted JSON."""
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -41,7 +42,7 @@ def synthetic_cache_path(
 ) -> pathlib.Path:
     """The ``.npz`` file :func:`synthetic_split` caches these examples in (it may not exist)."""
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
-    key = _digest(
+    key = cache_key(
         {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 3}
     )
     return cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
@@ -174,7 +175,7 @@ def add_text_features(
         arrays, use_caption=use_caption, use_depth=use_depth, tokenizer=featurizer.tokenizer
     )
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
-    name = _digest(
+    name = cache_key(
         {
             "split": split,
             "texts": texts[:3],

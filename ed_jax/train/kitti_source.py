@@ -185,7 +185,7 @@ def load_kitti_split(
     """
     import tensorflow_datasets as tfds
 
-    from ed_jax.train.data_sources import _digest, combined_texts, default_cache_dir
+    from ed_jax.train.data_sources import cache_key, combined_texts, default_cache_dir
 
     builder = check_dataset(data_config, model_config, (split,))
     label = f"kitti_eigen/{data_config.tfds_config}"
@@ -230,7 +230,7 @@ def load_kitti_split(
         tokenizer=featurizer.tokenizer,
     )
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
-    digest = _digest(
+    digest = cache_key(
         {
             "dataset": label,
             "split": split,
