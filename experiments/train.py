@@ -7,7 +7,8 @@ through the grain input pipeline; evaluated on its ``test`` split with ``data.ev
 The work directory receives ``config.json``, ``metrics.jsonl``, TensorBoard event files
 (``tensorboard/``), orbax checkpoints (``checkpoints/``), the final evaluation
 (``final_metrics.json``) and figures (``figures/``). Rerunning the same command on a
-directory that holds a checkpoint resumes exactly where it stopped.
+directory that holds a checkpoint resumes exactly where it stopped; on a finished run (trained to
+``total_steps`` and evaluated) it reuses ``final_metrics.json`` and does nothing else.
 
 Multi-host: pass ``--set distributed=true`` on every host (see ``ed_jax.train.sharding``).
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import pathlib
 import time
 
@@ -279,6 +281,30 @@ def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
     path.write_text(json.dumps(config_dict, indent=2) + "\n")
 
 
+def finished_result(workdir: pathlib.Path, config_dict: dict, eval_splits, figures: bool):
+    """The ``final_metrics.json`` of a run of ``config_dict`` that already trained to its last
+    step and evaluated ``eval_splits`` (with their figures when ``figures``), else None.
+
+    Rerunning a finished run then costs nothing: restoring the state, re-evaluating and
+    redrawing took about a minute per ``small`` run and gives the same numbers (training and
+    evaluation are deterministic). ``experiments.evaluate`` re-evaluates on demand.
+    """
+    path = workdir / "final_metrics.json"
+    try:
+        out = json.loads(path.read_text())
+    except (OSError, ValueError):  # none yet, or unreadable: evaluate again
+        return None
+    if not isinstance(out, dict) or out.get("config") != config_dict:
+        return None
+    total_steps = config_dict["total_steps"]
+    for split in eval_splits:
+        if not isinstance(out.get(split), dict) or out[split].get("step") != total_steps:
+            return None
+    if figures and not all((workdir / "figures" / f"{s}.png").is_file() for s in eval_splits):
+        return None
+    return out
+
+
 def run_experiment(
     config: ExperimentConfig,
     workdir,
@@ -321,6 +347,13 @@ def run_experiment(
     workdir.mkdir(parents=True, exist_ok=True)
     config_dict = to_dict(config)
     _check_config_file(workdir, config_dict)
+    finished = finished_result(workdir, config_dict, eval_splits, figures)
+    if finished is not None:
+        log(
+            f"{workdir}: finished at step {config.total_steps}; its final_metrics.json is reused "
+            "(python -m experiments.evaluate scores it again)"
+        )
+        return finished
     if config.distributed:
         sharding.initialize_distributed()
     enable_compilation_cache()
@@ -407,7 +440,10 @@ def run_experiment(
             )
             out["figures"].append(str(path))
     out["seconds"] = time.perf_counter() - began
-    (workdir / "final_metrics.json").write_text(json.dumps(out, indent=2) + "\n")
+    # Written whole or not at all: a kill here must not leave a truncated file behind.
+    tmp = workdir / f"final_metrics.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(out, indent=2) + "\n")
+    tmp.replace(workdir / "final_metrics.json")
     return out
 
 

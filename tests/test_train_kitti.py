@@ -261,3 +261,37 @@ def test_input_resizing_keeps_depths_and_the_camera_consistent():
         np.asarray(resize_intrinsics(K, (352, 1216), (32, 64))),
         rtol=1e-6,
     )
+
+
+def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypatch):
+    from experiments import train
+
+    config, workdir, out = trained
+    copy = tmp_path / "finished"
+    shutil.copytree(workdir, copy)
+    metrics_lines = (copy / "metrics.jsonl").read_text()
+
+    class Rebuilt(Exception):
+        pass
+
+    def no_run(_):
+        raise Rebuilt  # building the model means the run was not recognised as finished
+
+    monkeypatch.setattr(train, "Run", no_run)
+    again = train.run_experiment(config, copy, progress=False, log=lambda _: None)
+    assert again == json.loads((workdir / "final_metrics.json").read_text())
+    assert again["test"]["metrics"] == out["test"]["metrics"]
+    assert (copy / "metrics.jsonl").read_text() == metrics_lines  # nothing appended
+
+    # Anything missing sends it down the full path again: a figure, a split, a whole file.
+    (copy / "figures" / "test.png").unlink()
+    with pytest.raises(Rebuilt):
+        train.run_experiment(config, copy, progress=False, log=lambda _: None)
+    train.run_experiment(config, copy, progress=False, figures=False, log=lambda _: None)
+    with pytest.raises(Rebuilt):
+        train.run_experiment(
+            config, copy, eval_splits=("test", "train"), progress=False, log=lambda _: None
+        )
+    (copy / "final_metrics.json").write_text('{"config": ')  # as if killed mid-write
+    with pytest.raises(Rebuilt):
+        train.run_experiment(config, copy, figures=False, progress=False, log=lambda _: None)
