@@ -148,11 +148,9 @@ def train_rows_in_parallel(
         log(f"data: train, {', '.join(splits)} ready in {time.perf_counter() - t:.1f} s")
         for row in rows[:-1]:
             processes[row] = _start_worker(name, workdir, row, overrides, log)
-        began = time.perf_counter()
-        while any(p.poll() is None for p in processes.values()):
-            time.sleep(poll_s)
-            for row, p in processes.items():
-                check(row, p)
+        began = printed = time.perf_counter()
+
+        def print_status():
             status = []
             for row, p in sorted(processes.items()):
                 step = _last_step(workdir / f"row{row}")
@@ -161,6 +159,17 @@ def train_rows_in_parallel(
                 )
             log(f"[{time.perf_counter() - began:4.0f} s] " + " | ".join(status))
             sys.stdout.flush()
+
+        # Checked twice a second, so a failed worker stops the demo (and finished rows let
+        # it go on) at once; the status line comes every poll_s and once at the end.
+        while any(p.poll() is None for p in processes.values()):
+            time.sleep(min(0.5, poll_s))
+            for row, p in processes.items():
+                check(row, p)
+            if time.perf_counter() - printed >= poll_s:
+                printed = time.perf_counter()
+                print_status()
+        print_status()
     finally:
         for p in processes.values():
             if p.poll() is None:

@@ -41,6 +41,17 @@ def test_rows_train_in_their_own_processes_and_give_the_tables(tmp_path, one_dev
         config = ablation.ablation_config("tiny", r["row"], {"total_steps": 2})
         assert saved == to_dict(config)
 
+    # Rerun on the finished rows: the workers reuse their results and the runner returns as
+    # soon as they exit, with one status line, instead of sleeping out a status period.
+    lines.clear()
+    again = demo.train_rows_in_parallel(
+        "tiny", tmp_path, (1, 5), {"total_steps": 2}, poll_s=3600, log=lines.append
+    )
+    assert again == results
+    status = [line for line in lines if line.startswith("[")]
+    assert len(status) == 1 and status[0].endswith("row 1: done | row 5: done")
+    assert "final_metrics.json is reused" in (tmp_path / "row5.log").read_text()
+
 
 def test_a_failing_row_stops_the_demo_and_shows_its_log(tmp_path, one_device):
     # Row 5's directory holds a run of another configuration: its worker exits with an error.
