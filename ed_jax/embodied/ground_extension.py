@@ -10,7 +10,7 @@ object. One bottom-up sweep over the rows applies, to each row, in this order:
    image, nearer than the ground the bottom row would see; it takes that row's plane depth,
    the upper bound of its depth. Without this rule such objects inherit nothing and are
    inpainted from whatever surrounds them, often the far background (on the synthetic roads'
-   `test` split: poles abs_rel 0.55 → 0.31, persons 0.12 → 0.05, the scene 0.129 → 0.123).
+   `test` split: poles abs_rel 0.55 → 0.31, persons 0.12 → 0.05, the scene 0.128 → 0.122).
 
 1. **Contact / same object below**: an upright pixel directly above a ground pixel with
    valid depth takes that depth (its contact point); one directly above a pixel of its own
