@@ -60,6 +60,10 @@ def test_config_json_round_trip():
     # ... while a missing one takes its default (what runs written before it was added used).
     del data["model"]["rgb_skip_full_resolution"], data["model"]["prior_gate"]
     assert configs.config_from_dict(data).model.prior_gate is False
+    # A wrong value names its full dotted path.
+    data["model"]["latent_dim"] = "x"
+    with pytest.raises(ValueError, match=r"model\.latent_dim must be int"):
+        configs.config_from_dict(data)
 
 
 def test_sweeps_take_the_product_of_named_generators():

@@ -395,6 +395,10 @@ def test_rgb_skip_scales_choose_which_decoder_skips_carry_rgb_features():
     assert [p.kernel.shape[2] for p in skips] == [16, 8, 8, 4]
     with pytest.raises(ValueError, match="rgb_skip_scales"):
         model_config("tiny", rgb_skip_scales=(16,))
+    # Any spelling of one set of scales is the same config (hashable, one config.json).
+    assert model_config("tiny", rgb_skip_scales=[2, 8, 4, 8]) == config
+    assert model_config("tiny", rgb_skip_scales=[2, 8, 4]).rgb_skip_scales == (8, 4, 2)
+    hash(model_config("tiny", rgb_skip_scales=[2, 8, 4]))
 
 
 def test_depth_encoder_widths_shape_the_depth_encoder_fusion_and_skips():

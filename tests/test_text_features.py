@@ -138,3 +138,13 @@ def test_a_save_that_fails_midway_keeps_the_previous_cache(encoder_and_tokenizer
     assert sorted(p.name for p in tmp_path.iterdir()) == ["features.npz"]  # no temporary left
     new.save(path)
     assert TextFeatureCache.load(path).keys.tolist() == ["c"]
+
+
+def test_an_unreadable_cache_is_rebuilt(encoder_and_tokenizer, tmp_path):
+    encoder, tokenizer = encoder_and_tokenizer
+    path = tmp_path / "features.npz"
+    whole = cache_text_features(path, ["a", "b"], TEXTS[:2], encoder, tokenizer)
+    path.write_bytes(path.read_bytes()[:100])  # truncated, as a kill mid-write used to leave it
+    rebuilt = cache_text_features(path, ["a", "b"], TEXTS[:2], encoder, tokenizer)
+    np.testing.assert_array_equal(rebuilt.features, whole.features)
+    assert TextFeatureCache.load(path).keys.tolist() == ["a", "b"]

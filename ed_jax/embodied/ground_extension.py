@@ -127,7 +127,8 @@ def extend_ground_kernel(vertical, segment, out):
         vertical: bool [H, W] upright-object pixels.
         segment: integer [H, W] object ids.
         out: float32 [H, W]: on entry the ground depth (0 off the ground and on every upright
-            pixel), on exit also the depth of every upright pixel that inherits one.
+            pixel, except bottom-row upright pixels given their plane depth by rule 0), on exit
+            also the depth of every upright pixel that inherits one.
     """
     for r in range(out.shape[0] - 2, -1, -1):
         extend_row(r, vertical, segment, out)

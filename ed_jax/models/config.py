@@ -167,6 +167,10 @@ class ModelConfig:
             raise ValueError(
                 f"rgb_skip_scales must be a subset of {SKIP_SCALES}, got {self.rgb_skip_scales!r}"
             )
+        # One spelling per set of scales (coarsest first, no repeats), so equal settings give
+        # equal configs and config.json files.
+        scales = tuple(sorted(set(self.rgb_skip_scales), reverse=True))
+        object.__setattr__(self, "rgb_skip_scales", scales)
         if self.text_branch_prior and not self.embodied_prior:
             raise ValueError("text_branch_prior=True needs embodied_prior=True")
         if self.prior_gate and not self.embodied_prior:

@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import os
 import pathlib
+import zipfile
 from collections.abc import Callable, Sequence
 
 import jax
@@ -236,8 +237,11 @@ def cache_text_features(
     fingerprint = encoder_fingerprint(encoder, tokenizer)
     path = pathlib.Path(path)
     if path.is_file():
-        cache = TextFeatureCache.load(path)
-        if (
+        try:
+            cache = TextFeatureCache.load(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            cache = None  # unreadable (e.g. truncated by an older version): rebuilt below
+        if cache is not None and (
             cache.fingerprint == fingerprint
             and list(cache.keys) == list(keys)
             and list(cache.texts) == list(texts)

@@ -158,5 +158,5 @@ def from_dict(cls, data: dict, *, prefix: str = ""):
         if dataclasses.is_dataclass(annotation) and isinstance(value, dict):
             kwargs[f.name] = from_dict(annotation, value, prefix=f"{prefix}{f.name}.")
         else:
-            kwargs[f.name] = _coerce(value, annotation, f.name)
+            kwargs[f.name] = _coerce(value, annotation, prefix + f.name)
     return cls(**kwargs)
