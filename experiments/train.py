@@ -26,7 +26,13 @@ import jax
 import numpy as np
 
 from experiments import cli
-from experiments.configs import ExperimentConfig, get_config, parse_assignments, to_dict
+from experiments.configs import (
+    ExperimentConfig,
+    config_from_dict,
+    get_config,
+    parse_assignments,
+    to_dict,
+)
 
 EVAL_SPLITS = ("test", "test_shifted")
 #: Evaluation splits of KITTI Eigen (the builder has train and test only).
@@ -266,18 +272,40 @@ def write_figure(run: Run, state, arrays: dict, preds: np.ndarray, path: pathlib
     )
 
 
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Dotted paths of the values that differ between two nested config dicts."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(prefix + key)
+    return out
+
+
 def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
+    """Writes ``workdir/config.json``; ValueError if the directory holds another run."""
     path = workdir / "config.json"
-    if path.exists():
+    if path.exists() and (workdir / "checkpoints").exists():
         old = json.loads(path.read_text())
-        if old != config_dict and (workdir / "checkpoints").exists():
-            changed = sorted(
-                k for k in set(old) | set(config_dict) if old.get(k) != config_dict.get(k)
-            )
-            raise ValueError(
-                f"workdir {str(workdir)!r} holds a run with another configuration (differs in "
-                f"{changed}); use a new --workdir or delete it"
-            )
+        if old != config_dict:
+            # Written by an earlier version, the file lacks the settings added since; they
+            # take their defaults (the behaviour of that version), so compare what the file
+            # means, not its spelling.
+            try:
+                old = to_dict(config_from_dict(old))
+            except ValueError as error:
+                raise ValueError(
+                    f"workdir {str(workdir)!r}: its config.json cannot be read by this version "
+                    f"({error}); use a new --workdir"
+                ) from None
+            changed = _differences(old, config_dict)
+            if changed:
+                raise ValueError(
+                    f"workdir {str(workdir)!r} holds a run with another configuration "
+                    f"(differs in {changed}); use a new --workdir or delete it"
+                )
     path.write_text(json.dumps(config_dict, indent=2) + "\n")
 
 

@@ -163,3 +163,24 @@ def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
     )
     assert all("test" in r and "test_shifted" not in r for r in results)
     assert "## test_shifted" not in (tmp_path / "kitti" / "ablation.md").read_text()
+
+
+def test_a_work_directory_resumes_only_its_own_configuration(tmp_path):
+    from experiments.train import _check_config_file
+
+    config = configs.to_dict(configs.get_config("tiny"))
+    (tmp_path / "checkpoints").mkdir()
+    older = json.loads(json.dumps(config))
+    del older["model"]["rgb_skip_scales"]  # written before the setting existed: its default
+    (tmp_path / "config.json").write_text(json.dumps(older))
+    _check_config_file(tmp_path, config)
+    assert json.loads((tmp_path / "config.json").read_text()) == config  # now spelled in full
+
+    other = configs.to_dict(configs.get_config("tiny", {"model.latent_dim": 12, "p_text": 0.2}))
+    with pytest.raises(ValueError, match=r"differs in \['model\.latent_dim', 'p_text'\]"):
+        _check_config_file(tmp_path, other)
+    newer = json.loads(json.dumps(config))
+    newer["model"]["from_the_future"] = 1
+    (tmp_path / "config.json").write_text(json.dumps(newer))
+    with pytest.raises(ValueError, match=r"cannot be read by this version.*from_the_future"):
+        _check_config_file(tmp_path, config)
