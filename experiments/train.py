@@ -8,7 +8,8 @@ The work directory receives ``config.json``, ``metrics.jsonl``, TensorBoard even
 (``tensorboard/``), orbax checkpoints (``checkpoints/``), the final evaluation
 (``final_metrics.json``) and figures (``figures/``). Rerunning the same command on a
 directory that holds a checkpoint resumes exactly where it stopped; on a finished run (trained to
-``total_steps`` and evaluated) it reuses ``final_metrics.json`` and does nothing else.
+``total_steps`` and evaluated on data of the same version) it reuses ``final_metrics.json``
+and does nothing else (``--reevaluate`` scores it again).
 
 Multi-host: pass ``--set distributed=true`` on every host (see ``ed_jax.train.sharding``).
 """
@@ -18,13 +19,13 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import pathlib
 import time
 
 import jax
 import numpy as np
 
+from ed_jax.atomic_file import atomic_file
 from experiments import cli
 from experiments.configs import (
     ExperimentConfig,
@@ -309,13 +310,29 @@ def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
     path.write_text(json.dumps(config_dict, indent=2) + "\n")
 
 
-def finished_result(workdir: pathlib.Path, config_dict: dict, eval_splits, figures: bool):
+def data_version(config: ExperimentConfig) -> str:
+    """Names the version of the data a run is scored on (stored in ``final_metrics.json``)."""
+    from ed_jax.train import data_sources
+
+    if config.data.dataset == "kitti_eigen":
+        from ed_jax.train import kitti_source
+
+        builder = kitti_source.open_builder(config.data.data_dir, config.data.tfds_config)
+        return f"kitti_eigen/{config.data.tfds_config}:{builder.version}"
+    return f"synthetic_roads:{data_sources.SYNTHETIC_DATA_VERSION}"
+
+
+def finished_result(
+    workdir: pathlib.Path, config_dict: dict, eval_splits, figures: bool, data: str
+):
     """The ``final_metrics.json`` of a run of ``config_dict`` that already trained to its last
-    step and evaluated ``eval_splits`` (with their figures when ``figures``), else None.
+    step and scored ``eval_splits`` on data of version ``data`` (with their figures when
+    ``figures``), else None.
 
     Rerunning a finished run then costs nothing: restoring the state, re-evaluating and
     redrawing took about a minute per ``small`` run and gives the same numbers (training and
-    evaluation are deterministic). ``experiments.evaluate`` re-evaluates on demand.
+    evaluation are deterministic). Rebuilt data (a new version) is scored again;
+    ``--reevaluate`` or ``experiments.evaluate`` re-score on demand (after a code change).
     """
     path = workdir / "final_metrics.json"
     try:
@@ -324,12 +341,17 @@ def finished_result(workdir: pathlib.Path, config_dict: dict, eval_splits, figur
         return None
     if not isinstance(out, dict) or out.get("config") != config_dict:
         return None
+    if out.get("data_version") != data:
+        return None
     total_steps = config_dict["total_steps"]
     for split in eval_splits:
         if not isinstance(out.get(split), dict) or out[split].get("step") != total_steps:
             return None
-    if figures and not all((workdir / "figures" / f"{s}.png").is_file() for s in eval_splits):
+    drawn = [workdir / "figures" / f"{split}.png" for split in eval_splits]
+    if figures and not all(path.is_file() for path in drawn):
         return None
+    # Paths as this call names the directory (it may have been moved, or named relatively).
+    out["figures"] = [str(path) for path in drawn] if figures else []
     return out
 
 
@@ -340,6 +362,7 @@ def run_experiment(
     eval_splits=None,
     progress: bool = True,
     figures: bool = True,
+    reuse_finished: bool = True,
     log=print,
 ) -> dict:
     """Trains (or resumes) ``config`` in ``workdir``, then evaluates and draws figures.
@@ -351,6 +374,8 @@ def run_experiment(
         test and test_shifted on synthetic roads, test on KITTI).
       progress: tqdm bar.
       figures: draw one figure per evaluated split.
+      reuse_finished: return the stored results of a finished run (see
+        :func:`finished_result`) instead of restoring it and scoring it again.
       log: where progress lines go.
 
     Returns:
@@ -375,7 +400,14 @@ def run_experiment(
     workdir.mkdir(parents=True, exist_ok=True)
     config_dict = to_dict(config)
     _check_config_file(workdir, config_dict)
-    finished = finished_result(workdir, config_dict, eval_splits, figures)
+    data = data_version(config)
+    # Every host of a multi-host run must take the same path; they would need to agree on
+    # what each sees in its work directory, so such runs always go the full way.
+    finished = (
+        finished_result(workdir, config_dict, eval_splits, figures, data)
+        if reuse_finished and not config.distributed
+        else None
+    )
     if finished is not None:
         log(
             f"{workdir}: finished at step {config.total_steps}; its final_metrics.json is reused "
@@ -436,7 +468,7 @@ def run_experiment(
         )
     finally:
         checkpointer.close()
-    out = {"config": config_dict, "train": summary, "figures": []}
+    out = {"config": config_dict, "data_version": data, "train": summary, "figures": []}
     for split in eval_splits:
         if kitti:
             result, arrays, preds = evaluate_kitti(
@@ -469,9 +501,8 @@ def run_experiment(
             out["figures"].append(str(path))
     out["seconds"] = time.perf_counter() - began
     # Written whole or not at all: a kill here must not leave a truncated file behind.
-    tmp = workdir / f"final_metrics.json.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(out, indent=2) + "\n")
-    tmp.replace(workdir / "final_metrics.json")
+    with atomic_file(workdir / "final_metrics.json") as file:
+        file.write((json.dumps(out, indent=2) + "\n").encode())
     return out
 
 
@@ -499,12 +530,22 @@ def main(argv=None) -> int:
         help="dotted override, e.g. --set model.latent_dim=64 (JSON values)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    parser.add_argument(
+        "--reevaluate",
+        action="store_true",
+        help="score a finished run again (default: reuse its final_metrics.json)",
+    )
     args = parser.parse_args(argv)
     try:
         config = get_config(args.config, parse_assignments(args.set))
     except ValueError as e:
         parser.error(str(e))
-    out = run_experiment(config, args.workdir, progress=not args.no_progress)
+    out = run_experiment(
+        config,
+        args.workdir,
+        progress=not args.no_progress,
+        reuse_finished=not args.reevaluate,
+    )
     rows = [(split, out[split]["metrics"]) for split in eval_splits_for(config) if split in out]
     print(format_metrics_table(rows))
     for path in out["figures"]:

@@ -279,9 +279,19 @@ def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypa
 
     monkeypatch.setattr(train, "Run", no_run)
     again = train.run_experiment(config, copy, progress=False, log=lambda _: None)
-    assert again == json.loads((workdir / "final_metrics.json").read_text())
+    stored = json.loads((workdir / "final_metrics.json").read_text())
+    assert stored["data_version"] == "kitti_eigen/mini_text:1.1.0"
+    # The stored results, with the figures' paths in the directory as named now (a copy).
+    assert again == {**stored, "figures": [str(copy / "figures" / "test.png")]}
     assert again["test"]["metrics"] == out["test"]["metrics"]
     assert (copy / "metrics.jsonl").read_text() == metrics_lines  # nothing appended
+    with pytest.raises(Rebuilt):  # --reevaluate
+        train.run_experiment(config, copy, reuse_finished=False, log=lambda _: None)
+    with pytest.raises(Rebuilt):  # scored on another version of the data
+        path = copy / "final_metrics.json"
+        path.write_text(json.dumps({**stored, "data_version": "kitti_eigen/mini_text:1.0.0"}))
+        train.run_experiment(config, copy, progress=False, log=lambda _: None)
+    (copy / "final_metrics.json").write_text(json.dumps(stored))
 
     # Anything missing sends it down the full path again: a figure, a split, a whole file.
     (copy / "figures" / "test.png").unlink()

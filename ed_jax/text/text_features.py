@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import pathlib
 import zipfile
 from collections.abc import Callable, Sequence
@@ -20,6 +19,7 @@ import jax
 import numpy as np
 from flax import nnx
 
+from ed_jax.atomic_file import atomic_file
 from ed_jax.text.clip_weights import load_text_encoder
 from ed_jax.text.text_encoder import TEXT_ENCODER_PRESETS, TextEncoder
 from ed_jax.text.tokenizer import ClipTokenizer, load_tokenizer
@@ -174,24 +174,17 @@ class TextFeatureCache:
     def save(self, path: str | pathlib.Path) -> None:
         """Writes an `.npz` (strings stored as Unicode arrays: readable without pickle).
 
-        The archive goes to a per-process temporary file first and replaces `path` in one
-        rename, so a run killed while writing leaves the previous cache (or none), never a
-        truncated one, and two runs writing the same cache do not interleave.
+        Written with `ed_jax.atomic_file`: a run killed while writing leaves the previous cache
+        (or none), never a truncated one, and two runs writing the same cache do not interleave.
         """
-        path = pathlib.Path(path)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as file:  # a file object: np.savez adds no ".npz" suffix
-                np.savez(
-                    file,
-                    keys=np.asarray(self.keys, dtype=str),
-                    texts=np.asarray(self.texts, dtype=str),
-                    features=self.features.astype(np.float32),
-                    fingerprint=np.asarray(self.fingerprint),
-                )
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_file(path) as file:  # a file object: np.savez adds no ".npz" suffix
+            np.savez(
+                file,
+                keys=np.asarray(self.keys, dtype=str),
+                texts=np.asarray(self.texts, dtype=str),
+                features=self.features.astype(np.float32),
+                fingerprint=np.asarray(self.fingerprint),
+            )
 
     @classmethod
     def load(cls, path: str | pathlib.Path, *, fingerprint: str | None = None) -> TextFeatureCache:

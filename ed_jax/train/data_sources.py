@@ -18,8 +18,16 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.atomic_file import atomic_file
+
 #: Arrays the train and eval steps read.
 TRAIN_KEYS = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_offset", "labels")
+
+
+#: Version of the cached synthetic examples (part of the cache key): raised whenever the
+#: rendering or the embodied depth changes, so no stale example is read. 3: rule 0 of the
+#: extended ground.
+SYNTHETIC_DATA_VERSION = 3
 
 
 def default_cache_dir() -> pathlib.Path:
@@ -43,7 +51,13 @@ def synthetic_cache_path(
     """The ``.npz`` file :func:`synthetic_split` caches these examples in (it may not exist)."""
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
     key = cache_key(
-        {"split": split, "n": num_examples, "size": list(image_size), "seed": seed, "version": 3}
+        {
+            "split": split,
+            "n": num_examples,
+            "size": list(image_size),
+            "seed": seed,
+            "version": SYNTHETIC_DATA_VERSION,
+        }
     )
     return cache_dir / f"synthetic_{split}_{num_examples}_{key}.npz"
 
@@ -88,11 +102,10 @@ def synthetic_split(
     )
     arrays = {k: (np.asarray(v, dtype=str) if v.dtype == object else v) for k, v in arrays.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    # A per-process name: two runs rendering the same split at once (the parallel demo, a
-    # sweep) must not write into one temporary file.
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)  # never leave a half-written cache behind
+    # Never a half-written cache, and two runs rendering the same split at once (the parallel
+    # demo, a sweep) do not write into one temporary file.
+    with atomic_file(path) as file:
+        np.savez(file, **arrays)
     return arrays
 
 
