@@ -305,3 +305,17 @@ def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypa
     (copy / "final_metrics.json").write_text('{"config": ')  # as if killed mid-write
     with pytest.raises(Rebuilt):
         train.run_experiment(config, copy, figures=False, progress=False, log=lambda _: None)
+
+
+def test_a_data_set_built_by_another_version_is_not_read(kitti_data, tmp_path):
+    from ed_jax.train import kitti_source
+
+    # As if built by an ed_jax before the current KittiEigen.VERSION (its dataset_info.json
+    # names the version; tfds would open such a custom configuration at that version).
+    old = tmp_path / "tfds" / "kitti_eigen" / "mini_plain" / "1.0.0"
+    shutil.copytree(kitti_data / "kitti_eigen" / "mini_plain" / "1.1.0", old)
+    info = old / "dataset_info.json"
+    info.write_text(info.read_text().replace('"version": "1.1.0"', '"version": "1.0.0"'))
+    with pytest.raises(ValueError, match=r"built at version\(s\) \['1\.0\.0'\]; this ed_jax reads"):
+        kitti_source.open_builder(str(tmp_path / "tfds"), "mini_plain")
+    assert kitti_source.open_builder(str(kitti_data), "mini_plain").version == "1.1.0"

@@ -95,9 +95,26 @@ def open_builder(data_dir: str, tfds_config: str):
         raise ValueError(
             f"data.tfds_config {tfds_config!r}: no data set {name} in {where} ({error}); {how}"
         ) from None
-    if not builder.is_prepared():
+    # A data set of another version was built by another ed_jax (a custom configuration is
+    # even opened at the version on disk): its embodied depth or fields may differ from what
+    # this code writes, so it is never read (the release notes say what changed).
+    from data_pipelines.kitti_eigen import KittiEigen
+
+    current = str(KittiEigen.VERSION)
+    if builder.is_prepared() and str(builder.version) == current:
+        return builder
+    versions = sorted(
+        d.name
+        for d in pathlib.Path(builder.data_dir).parent.glob("*")
+        if d.is_dir() and d.name[:1].isdigit() and (d / "dataset_info.json").is_file()
+    )
+    if not versions:
         raise ValueError(f"data set {name} is not prepared in {where} (data.data_dir); {how}")
-    return builder
+    raise ValueError(
+        f"data set {name} in {where} was built at version(s) {versions}; this ed_jax reads "
+        f"{current} ({KittiEigen.RELEASE_NOTES.get(current, 'see its RELEASE_NOTES')}): "
+        f"rebuild it; {how}"
+    )
 
 
 def check_split_name(split: str) -> None:
