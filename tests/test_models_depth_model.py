@@ -377,18 +377,23 @@ def test_small_preset_embodied_prior_only_with_the_embodied_depth_input():
     assert not model_config("paper").has_embodied_prior
 
 
-def test_rgb_skip_scales_choose_which_decoder_skips_carry_rgb_features():
-    config = model_config("tiny", rgb_skip_scales=(8, 4, 2))
-    model = nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0)))
-    # 1/8, 1/4, 1/2 carry RGB (16, 8, 8) + depth (16, 8, 8); full resolution depth (4) only.
-    skip_in = [p.kernel.shape[2] for p in model.decoder.skip_projections]
-    assert skip_in == [16 + 16, 8 + 8, 8 + 8, 4]
+def _assert_image_branch_runs(model, config):
+    """The image branch of ``model`` traces at ``config``'s size and gives [B, H, W] depth."""
     b, (h, w) = 2, config.image_size
     rgb = jnp.zeros((b, h, w, 3))
     depth = jnp.full((b, h, w), 10.0)
     mu = sigma = jnp.ones((b, config.latent_dim))
     out, _ = nnx.eval_shape(lambda m: m.image_branch(rgb, depth, mu, sigma), model)
     assert out.shape == (b, h, w)
+
+
+def test_rgb_skip_scales_choose_which_decoder_skips_carry_rgb_features():
+    config = model_config("tiny", rgb_skip_scales=(8, 4, 2))
+    model = nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0)))
+    # 1/8, 1/4, 1/2 carry RGB (16, 8, 8) + depth (16, 8, 8); full resolution depth (4) only.
+    skip_in = [p.kernel.shape[2] for p in model.decoder.skip_projections]
+    assert skip_in == [16 + 16, 8 + 8, 8 + 8, 4]
+    _assert_image_branch_runs(model, config)
     # Without the embodied depth every skip is the RGB one, whatever the setting.
     row1 = model_config("tiny", **ablation_switches(1), rgb_skip_scales=())
     skips = nnx.eval_shape(lambda: DepthModel(row1, rngs=nnx.Rngs(0))).decoder.skip_projections
@@ -410,12 +415,7 @@ def test_depth_encoder_widths_shape_the_depth_encoder_fusion_and_skips():
     # Decoder skips at 1/8, 1/4, 1/2, 1 carry RGB (16, 8, 8, 4) + depth (8, 4, 4, 2) channels.
     skip_in = [p.kernel.shape[2] for p in model.decoder.skip_projections]
     assert skip_in == [16 + 8, 8 + 4, 8 + 4, 4 + 2]
-    b, (h, w) = 2, config.image_size
-    rgb = jnp.zeros((b, h, w, 3))
-    depth = jnp.full((b, h, w), 10.0)
-    mu = sigma = jnp.ones((b, config.latent_dim))
-    out, _ = nnx.eval_shape(lambda m: m.image_branch(rgb, depth, mu, sigma), model)
-    assert out.shape == (b, h, w)
+    _assert_image_branch_runs(model, config)
 
     # Row 1 has no depth encoder: the setting changes nothing there.
     def parameters(**overrides):
