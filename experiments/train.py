@@ -411,7 +411,7 @@ def run_experiment(
     if finished is not None:
         log(
             f"{workdir}: finished at step {config.total_steps}; its final_metrics.json is reused "
-            "(python -m experiments.evaluate scores it again)"
+            "(experiments.train --reevaluate scores it again)"
         )
         return finished
     if config.distributed:
