@@ -315,10 +315,11 @@ def data_version(config: ExperimentConfig) -> str:
     from ed_jax.train import data_sources
 
     if config.data.dataset == "kitti_eigen":
-        from ed_jax.train import kitti_source
+        # kitti_source.open_builder reads no other version, so this needs no second look at
+        # the data set on disk.
+        from data_pipelines.kitti_eigen import KittiEigen
 
-        builder = kitti_source.open_builder(config.data.data_dir, config.data.tfds_config)
-        return f"kitti_eigen/{config.data.tfds_config}:{builder.version}"
+        return f"kitti_eigen/{config.data.tfds_config}:{KittiEigen.VERSION}"
     return f"synthetic_roads:{data_sources.SYNTHETIC_DATA_VERSION}"
 
 
