@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 KB_CROP_HEIGHT = 352
 KB_CROP_WIDTH = 1216
 
@@ -19,7 +21,7 @@ def image_size(example: dict[str, Any]) -> tuple[int, int]:
     """(H, W) of the example's image."""
     image = example.get("image")
     if image is None or np.ndim(image) != 3:
-        raise ValueError("example must hold an 'image' [H, W, 3]")
+        raise InputError("example must hold an 'image' [H, W, 3]")
     return int(image.shape[0]), int(image.shape[1])
 
 
@@ -37,7 +39,7 @@ def crop(example: dict[str, Any], top: int, left: int, height: int, width: int) 
     """Crops every spatial array to rows [top, top+height), cols [left, left+width); shifts K."""
     full_height, full_width = image_size(example)
     if not (0 <= top and top + height <= full_height and 0 <= left and left + width <= full_width):
-        raise ValueError(
+        raise InputError(
             f"crop (top={top}, left={left}, height={height}, width={width}) does not fit in "
             f"the image of size {full_height}x{full_width}"
         )
@@ -58,7 +60,7 @@ def kb_crop_offsets(height: int, width: int) -> tuple[int, int]:
     Same rule as `ed_jax.geometry.kb_crop_offsets`.
     """
     if height < KB_CROP_HEIGHT or width < KB_CROP_WIDTH:
-        raise ValueError(
+        raise InputError(
             f"image size must be at least {KB_CROP_HEIGHT}x{KB_CROP_WIDTH} for the KB crop, "
             f"got {height}x{width}"
         )
@@ -76,7 +78,7 @@ def random_crop(example: dict, size: tuple[int, int], rng: np.random.Generator) 
     height, width = image_size(example)
     crop_height, crop_width = size
     if crop_height > height or crop_width > width:
-        raise ValueError(f"crop_size {size} is larger than the image {height}x{width}")
+        raise InputError(f"crop_size {size} is larger than the image {height}x{width}")
     top = int(rng.integers(0, height - crop_height + 1))
     left = int(rng.integers(0, width - crop_width + 1))
     return crop(example, top, left, crop_height, crop_width)
@@ -87,7 +89,7 @@ def center_crop(example: dict, size: tuple[int, int]) -> dict:
     height, width = image_size(example)
     crop_height, crop_width = size
     if crop_height > height or crop_width > width:
-        raise ValueError(f"crop_size {size} is larger than the image {height}x{width}")
+        raise InputError(f"crop_size {size} is larger than the image {height}x{width}")
     return crop(
         example, (height - crop_height) // 2, (width - crop_width) // 2, crop_height, crop_width
     )

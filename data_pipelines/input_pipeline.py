@@ -24,6 +24,7 @@ import numpy as np
 
 from data_pipelines import augment
 from data_pipelines.derived_fields import add_derived_fields
+from ed_jax.errors import InputError
 
 CROP_MODES = (None, "kb", "random", "center", "kb+random")
 DERIVED_MODES = ("cached", "on_the_fly", "none")
@@ -68,7 +69,7 @@ class ExampleTransform:
             example = add_derived_fields(example, max_depth=self.max_depth)
         elif self.derived == "cached" and "embodied_depth" in self.keys:
             if "embodied_depth" not in example and "labels" in example:
-                raise ValueError(
+                raise InputError(
                     "derived='cached' but the example has no 'embodied_depth'; build the "
                     "dataset with it or use derived='on_the_fly'"
                 )
@@ -162,7 +163,7 @@ class InputPipeline:
     def set_state(self, state: dict[str, Any]) -> None:
         """Restores a state from `get_state` (also after a JSON round trip)."""
         if not isinstance(state, dict):
-            raise ValueError(f"state must be a dict from get_state(), got {type(state).__name__}")
+            raise InputError(f"state must be a dict from get_state(), got {type(state).__name__}")
         self._iterator.set_state(state)
 
 
@@ -233,23 +234,23 @@ def make_input_pipeline(
       An InputPipeline (iterator of dict batches with get_state / set_state).
     """
     if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        raise InputError(f"batch_size must be >= 1, got {batch_size}")
     if crop not in CROP_MODES:
-        raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
+        raise InputError(f"crop must be one of {CROP_MODES}, got {crop!r}")
     if crop in ("random", "center", "kb+random"):
         if crop_size is None or len(crop_size) != 2 or min(crop_size) < 1:
-            raise ValueError(f"crop={crop!r} needs crop_size=(h, w) >= 1, got {crop_size!r}")
+            raise InputError(f"crop={crop!r} needs crop_size=(h, w) >= 1, got {crop_size!r}")
         crop_size = (int(crop_size[0]), int(crop_size[1]))
     if derived not in DERIVED_MODES:
-        raise ValueError(f"derived must be one of {DERIVED_MODES}, got {derived!r}")
+        raise InputError(f"derived must be one of {DERIVED_MODES}, got {derived!r}")
     if not 0 <= shard_index < shard_count:
-        raise ValueError(
+        raise InputError(
             f"shard_index must be in [0, shard_count={shard_count}), got {shard_index}"
         )
     if num_epochs is not None and num_epochs < 1:
-        raise ValueError(f"num_epochs must be >= 1 or None, got {num_epochs}")
+        raise InputError(f"num_epochs must be >= 1 or None, got {num_epochs}")
     if len(source) < 1:
-        raise ValueError("source must hold at least one example")
+        raise InputError("source must hold at least one example")
     keys = tuple(keys)
     if derived == "none":
         keys = tuple(k for k in keys if k not in ("embodied_depth", "caption", "depth_text"))

@@ -33,6 +33,7 @@ from data_pipelines.kitti_layout import (
     packaged_split_file,
     read_split_file,
 )
+from ed_jax.errors import InputError
 
 MANUAL_DOWNLOAD_INSTRUCTIONS = """
 KITTI cannot be downloaded automatically (registration at https://www.cvlibs.net/datasets/kitti/
@@ -112,15 +113,15 @@ class KittiEigen(tfds.core.GeneratorBasedBuilder):
         super().__init__(**kwargs)
         config = self.builder_config
         if config.depth_source not in DEPTH_SOURCES:
-            raise ValueError(
+            raise InputError(
                 f"depth_source must be one of {DEPTH_SOURCES}, got {config.depth_source!r}"
             )
         if config.captions not in (None, "files", "captioner"):
-            raise ValueError(
+            raise InputError(
                 f"captions must be None, 'files' or 'captioner', got {config.captions!r}"
             )
         if (config.with_derived or config.captions == "captioner") and not config.with_labels:
-            raise ValueError("with_derived and captions='captioner' need with_labels=True")
+            raise InputError("with_derived and captions='captioner' need with_labels=True")
 
     def _info(self) -> tfds.core.DatasetInfo:
         config = self.builder_config
@@ -198,7 +199,7 @@ class KittiFrameReader:
 
             directory = self.layout.calibration_dir(entry)
             if not (directory / "calib_cam_to_cam.txt").is_file():
-                raise ValueError(
+                raise InputError(
                     f"calibration of {entry.date} missing: expected {directory}/"
                     f"calib_cam_to_cam.txt (from {entry.date}_calib.zip)"
                 )
@@ -218,14 +219,14 @@ class KittiFrameReader:
     def read(self, entry) -> dict:
         image_path = self.layout.image(entry)
         if not image_path.is_file():
-            raise ValueError(
+            raise InputError(
                 f"image {image_path} listed in the split is missing; run "
                 f"`python -m data_pipelines.kitti_validate --root {self.layout.root}`"
             )
         image_bytes = image_path.read_bytes()
         image = cv2.imdecode(np.frombuffer(image_bytes, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
-            raise ValueError(f"image {image_path} is not a readable PNG")
+            raise InputError(f"image {image_path} is not a readable PNG")
         height, width = image.shape[:2]
         K, normal, offset, calibration = self.camera(entry)
         kind, depth_path = self.layout.depth(entry, self.config.depth_source)
@@ -255,7 +256,7 @@ class KittiFrameReader:
         if self.config.with_labels:
             labels = self.labels(entry, image[..., ::-1])
             if labels.shape != (height, width):
-                raise ValueError(
+                raise InputError(
                     f"labels of {entry.image} have shape {labels.shape}, image {(height, width)}"
                 )
             out["labels"] = encode_png(labels)
@@ -273,7 +274,7 @@ class KittiFrameReader:
         if self.config.captions == "files":
             path = self.layout.caption(entry)
             if path is None:
-                raise ValueError(
+                raise InputError(
                     f"caption file for {entry.image} missing under {self.layout.root}/captions"
                 )
             out["caption"] = path.read_text().strip()
@@ -286,7 +287,7 @@ class KittiFrameReader:
 
             return read_label_png(path)
         if self.config.segmenter is None:
-            raise ValueError(
+            raise InputError(
                 f"label map for {entry.image} missing under {self.layout.root}/labels and no "
                 "segmenter configured (segmenter='onnx:PATH')"
             )
@@ -301,7 +302,7 @@ def encode_png(array: np.ndarray) -> bytes:
     """A single-channel uint8/uint16 [H, W] array as PNG bytes (TFDS encodes numpy only with TF)."""
     ok, png = cv2.imencode(".png", np.ascontiguousarray(array))
     if not ok:
-        raise ValueError(f"PNG encoding failed for an array of {array.shape} {array.dtype}")
+        raise InputError(f"PNG encoding failed for an array of {array.shape} {array.dtype}")
     return png.tobytes()
 
 
@@ -318,5 +319,5 @@ def decode_depth_png(path_or_bytes) -> np.ndarray:
     else:
         data = cv2.imdecode(np.frombuffer(path_or_bytes, np.uint8), cv2.IMREAD_UNCHANGED)
     if data is None or data.dtype != np.uint16 or data.ndim != 2:
-        raise ValueError("depth PNG must be a single-channel uint16 image")
+        raise InputError("depth PNG must be a single-channel uint16 image")
     return data.astype(np.float32) / np.float32(256.0)

@@ -21,6 +21,8 @@ import dataclasses
 import importlib.resources
 import pathlib
 
+from ed_jax.errors import InputError
+
 SPLIT_FILES = {
     "train": "eigen_train_files_with_gt.txt",
     "test": "eigen_test_files_with_gt.txt",
@@ -61,7 +63,7 @@ class SplitEntry:
 def packaged_split_file(split: str) -> pathlib.Path:
     """Path of the shipped Eigen list for `split` ("train" or "test")."""
     if split not in SPLIT_FILES:
-        raise ValueError(f"split must be one of {sorted(SPLIT_FILES)}, got {split!r}")
+        raise InputError(f"split must be one of {sorted(SPLIT_FILES)}, got {split!r}")
     return (
         pathlib.Path(str(importlib.resources.files("data_pipelines") / "splits"))
         / (SPLIT_FILES[split])
@@ -72,17 +74,17 @@ def read_split_file(path) -> list[SplitEntry]:
     """Parses an Eigen split file (three fields a line; ground truth 'None' = no depth)."""
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ValueError(f"split file {path} does not exist")
+        raise InputError(f"split file {path} does not exist")
     entries = []
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         if not line.strip():
             continue
         fields = line.split()
         if len(fields) != 3:
-            raise ValueError(f"{path}:{number}: expected 3 fields, got {len(fields)}: {line!r}")
+            raise InputError(f"{path}:{number}: expected 3 fields, got {len(fields)}: {line!r}")
         image, groundtruth, focal = fields
         if image.count("/") != 4:
-            raise ValueError(
+            raise InputError(
                 f"{path}:{number}: image path must be <date>/<drive>/image_02/data/<frame>.png, "
                 f"got {image!r}"
             )
@@ -98,7 +100,7 @@ class KittiLayout:
     def __init__(self, root):
         self.root = pathlib.Path(root)
         if not self.root.is_dir():
-            raise ValueError(f"root {self.root} is not a directory")
+            raise InputError(f"root {self.root} is not a directory")
         raw = self.root / "raw"
         self.raw = raw if raw.is_dir() else self.root
         self.annotated_roots = [
@@ -154,7 +156,7 @@ class KittiLayout:
           kind in ("annotated", "velodyne_raw", "velodyne_projected", "none") and its path.
         """
         if source not in DEPTH_SOURCES:
-            raise ValueError(f"depth source must be one of {DEPTH_SOURCES}, got {source!r}")
+            raise InputError(f"depth source must be one of {DEPTH_SOURCES}, got {source!r}")
         finders = {
             "annotated": self.annotated_depth,
             "velodyne_raw": self.velodyne_raw_depth,

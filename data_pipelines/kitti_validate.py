@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
-import sys
 
 from data_pipelines.kitti_layout import (
     ANNOTATED_DEPTH_URL,
@@ -22,6 +21,7 @@ from data_pipelines.kitti_layout import (
     packaged_split_file,
     read_split_file,
 )
+from ed_jax import cli
 
 
 @dataclasses.dataclass
@@ -164,7 +164,7 @@ def main(argv=None) -> int:
     parser.add_argument("--root", required=True, help="the KITTI manual-download folder")
     parser.add_argument("--split", choices=[*SPLIT_FILES, "all"], default="all")
     parser.add_argument("--split-file", help="check this list instead of the shipped ones")
-    parser.add_argument("--list", type=int, default=5, help="paths shown per list")
+    parser.add_argument("--list", type=cli.positive_int, default=5, help="paths shown per list")
     args = parser.parse_args(argv)
     if not pathlib.Path(args.root).is_dir():
         parser.error(f"--root {args.root} is not a directory")
@@ -180,4 +180,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

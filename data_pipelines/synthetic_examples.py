@@ -21,6 +21,7 @@ from data_pipelines.synthetic_scene import (
     split_config,
     split_seed,
 )
+from ed_jax.errors import InputError
 
 # Keys whose arrays have the same shape in every example of a config (stackable).
 DENSE_KEYS = (
@@ -134,7 +135,7 @@ class SyntheticSource:
 
     def __post_init__(self):
         if self.num_examples < 1:
-            raise ValueError(f"num_examples must be >= 1, got {self.num_examples}")
+            raise InputError(f"num_examples must be >= 1, got {self.num_examples}")
         split_config(self.split, self.config)  # validates the split name
 
     def __len__(self) -> int:
@@ -167,7 +168,7 @@ class ArraySource:
     def __post_init__(self):
         lengths = {key: len(value) for key, value in self.arrays.items()}
         if not lengths or len(set(lengths.values())) != 1:
-            raise ValueError(f"arrays must be non-empty and of one length, got {lengths}")
+            raise InputError(f"arrays must be non-empty and of one length, got {lengths}")
 
     def __len__(self) -> int:
         return len(next(iter(self.arrays.values())))
@@ -204,9 +205,9 @@ def generate_arrays(
       asked for; captions as a [N] str array). The variable-length object lists are left out.
     """
     if num_examples < 1:
-        raise ValueError(f"num_examples must be >= 1, got {num_examples}")
+        raise InputError(f"num_examples must be >= 1, got {num_examples}")
     if num_workers < 1:
-        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+        raise InputError(f"num_workers must be >= 1, got {num_workers}")
     options = {"split": split, "seed": seed, "config": config, "embodied": embodied, "text": text}
     if num_workers == 1 or num_examples < 2 * num_workers:
         return _generate_chunk(start, num_examples, options)

@@ -22,6 +22,7 @@ import tensorflow_datasets as tfds
 
 from data_pipelines.synthetic_examples import generate_example
 from data_pipelines.synthetic_scene import SPLITS, SceneConfig
+from ed_jax.errors import InputError
 
 
 @dataclasses.dataclass
@@ -131,7 +132,7 @@ class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
         sizes = self.builder_config.split_sizes
         unknown = set(sizes) - set(SPLITS)
         if unknown:
-            raise ValueError(f"split_sizes has unknown splits {sorted(unknown)}")
+            raise InputError(f"split_sizes has unknown splits {sorted(unknown)}")
         return {split: self._generate_examples(split, int(n)) for split, n in sizes.items()}
 
     def _generate_examples(self, split: str, num_examples: int):
@@ -153,7 +154,7 @@ def encode_for_tfds(example: dict, index: int) -> dict:
     """An example from `generate_example` in the form the TFDS features encode without TF."""
     ok, png = cv2.imencode(".png", np.ascontiguousarray(example["image"][..., ::-1]))
     if not ok:
-        raise ValueError("PNG encoding of the image failed")
+        raise InputError("PNG encoding of the image failed")
     out = {key: value for key, value in example.items() if key != "image"}
     out["image"] = png.tobytes()
     out["index"] = np.int64(index)

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 # Cityscapes label ids (the `labelIds` of cityscapesScripts).
 LABEL_GROUND = 6
 LABEL_ROAD = 7
@@ -82,17 +84,17 @@ class SceneConfig:
     def __post_init__(self):
         height, width = self.image_size
         if int(height) != height or int(width) != width or height < 8 or width < 8:
-            raise ValueError(f"image_size must be two integers >= 8, got {self.image_size}")
+            raise InputError(f"image_size must be two integers >= 8, got {self.image_size}")
         for name in ("camera_height_ranges", "camera_pitch_ranges_deg", "camera_roll_ranges_deg"):
             ranges = getattr(self, name)
             if not ranges or any(len(r) != 2 or not r[0] <= r[1] for r in ranges):
-                raise ValueError(f"{name} must be non-empty (low, high) pairs, got {ranges}")
+                raise InputError(f"{name} must be non-empty (low, high) pairs, got {ranges}")
         if min(low for low, _ in self.camera_height_ranges) <= 0:
-            raise ValueError(f"camera_height_ranges must be > 0 m, got {self.camera_height_ranges}")
+            raise InputError(f"camera_height_ranges must be > 0 m, got {self.camera_height_ranges}")
         if not 0.0 <= self.slope_probability <= 1.0:
-            raise ValueError(f"slope_probability must be in [0, 1], got {self.slope_probability}")
+            raise InputError(f"slope_probability must be in [0, 1], got {self.slope_probability}")
         if not 0.0 <= self.lidar_dropout < 1.0:
-            raise ValueError(f"lidar_dropout must be in [0, 1), got {self.lidar_dropout}")
+            raise InputError(f"lidar_dropout must be in [0, 1), got {self.lidar_dropout}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -122,7 +124,7 @@ SPLITS = {
 def split_config(split: str, base: SceneConfig | None = None) -> SceneConfig:
     """The SceneConfig of `split` (train / val / test / test_shifted) built on `base`."""
     if split not in SPLITS:
-        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
+        raise InputError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     base = base or SceneConfig()
     return dataclasses.replace(base, **SPLITS[split].config_overrides)
 
@@ -130,9 +132,9 @@ def split_config(split: str, base: SceneConfig | None = None) -> SceneConfig:
 def split_seed(split: str, seed: int, index: int) -> np.random.SeedSequence:
     """Independent, reproducible random stream for example `index` of `split`."""
     if split not in SPLITS:
-        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
+        raise InputError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     if index < 0:
-        raise ValueError(f"index must be >= 0, got {index}")
+        raise InputError(f"index must be >= 0, got {index}")
     return np.random.SeedSequence([int(seed), SPLITS[split].seed_offset, int(index)])
 
 

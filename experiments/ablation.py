@@ -13,9 +13,9 @@ import argparse
 import json
 import pathlib
 
+from ed_jax import cli
 from ed_jax.eval.metrics import METRIC_NAMES
 from ed_jax.models import ablation_switches
-from experiments import cli
 from experiments.configs import get_config, parse_assignments
 from experiments.train import eval_splits_for, run_experiment
 

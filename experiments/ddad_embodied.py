@@ -30,8 +30,9 @@ import numpy as np
 
 from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, make_ddad_segmenter
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
+from ed_jax import cli
 from ed_jax.embodied import LabelGroups, label_mask, lidar_plane, make_segmenter
-from experiments import cli
+from ed_jax.errors import InputError
 from experiments.embodied_eval import (
     DATASET_PLANES,
     PreparedFrame,
@@ -64,7 +65,7 @@ def load_frames(
     """The split's camera frames (``iter_ddad_frames``); ValueError when there are none."""
     frames = list(iter_ddad_frames(root, split, cameras, masks_dir=masks, scenes=scenes))
     if not frames:
-        raise ValueError(
+        raise InputError(
             f"no frames for cameras {list(cameras)} and scenes {scenes} in split {split!r} "
             f"of {root}"
         )
@@ -147,9 +148,9 @@ def evaluate_frames(
         {"plane", "frames", "pooled", "pooled_by_group"} (see ``evaluate_prepared``).
     """
     if plane not in PLANES:
-        raise ValueError(f"plane must be one of {PLANES}, got {plane!r}")
+        raise InputError(f"plane must be one of {PLANES}, got {plane!r}")
     if not max_depth > 0:
-        raise ValueError(f"max_depth must be > 0, got {max_depth}")
+        raise InputError(f"max_depth must be > 0, got {max_depth}")
     groups = LabelGroups()
     prepared = prepare_ddad_frames(
         frames, segmenter, plane=plane, max_depth=max_depth, seed=seed, groups=groups

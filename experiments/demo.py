@@ -28,8 +28,9 @@ import subprocess
 import sys
 import time
 
+from ed_jax import cli
+from ed_jax.errors import output_directory
 from ed_jax.eval.metrics import METRIC_NAMES
-from experiments import cli
 from experiments.ablation import (
     ablation_config,
     ablation_overrides,
@@ -113,8 +114,7 @@ def train_rows_in_parallel(
 
     # Built first: a bad override fails here with its ValueError, before anything is written.
     configs = {row: ablation_config(name, row, overrides) for row in rows}
-    workdir = pathlib.Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
+    workdir = output_directory(workdir, what="--workdir")
     first = configs[rows[-1]]
     splits = eval_splits_for(first)
     data = first.data
@@ -188,7 +188,7 @@ def train_rows_in_parallel(
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--workdir", default="runs/demo")
-    parser.add_argument("--steps", type=int, default=None, help="override total_steps")
+    parser.add_argument("--steps", type=cli.positive_int, default=None, help="override total_steps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument(
         "--no-progress",

@@ -44,6 +44,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH
+from ed_jax import cli
 from ed_jax.embodied.accuracy import ErrorSums, error_sums
 from ed_jax.embodied.fill import FILL_METHODS
 from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth, read_rgb
@@ -59,7 +60,6 @@ from ed_jax.embodied.plane_choice import (
 from ed_jax.embodied.segmenter import LabelFileSegmenter, OnnxSegmenter
 from ed_jax.embodied.stages import STAGES, embodied_depth_stages
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS  # the benchmark's four cameras
-from experiments import cli
 
 STAGE_TITLES = {
     "surface": "Embodied Surface Depth",

@@ -47,7 +47,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from experiments import cli
+from ed_jax import cli
+from ed_jax.errors import InputError, read_json_file
 from experiments.configs import config_from_dict
 
 DATASETS = ("synthetic", "kitti_eigen", "ddad")
@@ -65,8 +66,13 @@ def read_run_config(workdir: pathlib.Path):
     """The ``ExperimentConfig`` of a training workdir (its ``config.json``)."""
     config_path = pathlib.Path(workdir) / "config.json"
     if not config_path.is_file():
-        raise FileNotFoundError(f"{config_path} not found: is {str(workdir)!r} a training workdir?")
-    return config_from_dict(json.loads(config_path.read_text()))
+        raise InputError(f"{config_path} not found: is {str(workdir)!r} a training workdir?")
+    try:
+        return config_from_dict(read_json_file(config_path, what="run config"))
+    except InputError as error:
+        if str(config_path) in str(error):
+            raise
+        raise InputError(f"run config {str(config_path)!r}: {error}") from None
 
 
 def load_trained(workdir: pathlib.Path):
@@ -79,7 +85,7 @@ def load_trained(workdir: pathlib.Path):
     checkpointer = run.checkpointer(workdir)
     try:
         if checkpointer.latest_step() is None:
-            raise FileNotFoundError(f"no checkpoint in {workdir / 'checkpoints'}")
+            raise InputError(f"no checkpoint in {str(workdir / 'checkpoints')!r}")
         restored = checkpointer.restore(run.state)
     finally:
         checkpointer.close()
@@ -91,7 +97,7 @@ def evaluate_workdir(workdir, split: str = "test") -> dict:
     from experiments.train import evaluate_arrays, load_split, make_featurizer
 
     if split not in ("train", "val", "test", "test_shifted"):
-        raise ValueError(f"split must be train, val, test or test_shifted, got {split!r}")
+        raise InputError(f"split must be train, val, test or test_shifted, got {split!r}")
     workdir = pathlib.Path(workdir)
     if read_run_config(workdir).data.dataset == "kitti_eigen":
         return evaluate_kitti_workdir(workdir, split)
@@ -168,12 +174,12 @@ def ddad_model_inputs(
     size = tuple(model.image_size)
     frames = list(frames)
     if needs_labels(model) and segmenter is None:
-        raise ValueError(
+        raise InputError(
             "segmenter is required: the model reads embodied depth or text, which need labels "
             "(pass --segmenter onnx:PATH or files:DIR), got None"
         )
     if model.uses_text and featurizer is None:
-        raise ValueError("featurizer is required for a model with text, got None")
+        raise InputError("featurizer is required for a model with text, got None")
     n = len(frames)
     images = np.zeros((n, *size, 3), np.uint8)
     embodied = np.zeros((n, *size), np.float32)
@@ -246,7 +252,7 @@ class BatchedDdadPredictions:
         from ed_jax.eval.inference import Predictor
 
         if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+            raise InputError(f"batch_size must be an int >= 1, got {batch_size!r}")
         self.state, self.config = state, config
         self.frames = list(frames)
         self.segmenter, self.featurizer = segmenter, featurizer
@@ -279,7 +285,7 @@ class BatchedDdadPredictions:
     def __call__(self, image, K, frame) -> np.ndarray:
         if frame.key not in self._ready:
             if frame.key not in self._index:
-                raise ValueError(f"frame {frame.key!r} is not one of the frames to predict")
+                raise InputError(f"frame {frame.key!r} is not one of the frames to predict")
             self._predict_batch(self._index[frame.key])
         return self._ready.pop(frame.key)
 
@@ -324,10 +330,10 @@ def evaluate_ddad_workdir(
     cameras = tuple(DDAD_CAMERAS if cameras is None else cameras)
     workdir = pathlib.Path(workdir)
     if not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        raise InputError(f"batch_size must be an int >= 1, got {batch_size!r}")
     # Every user error is found before the checkpoint is restored (seconds of compiling).
     if segmenter is None and needs_labels(read_run_config(workdir).model):
-        raise ValueError(
+        raise InputError(
             "segmenter is required (onnx:PATH or files:DIR): the model of "
             f"{str(workdir)!r} reads embodied depth or text, which need labels; got None"
         )
@@ -426,14 +432,14 @@ def main(argv=None) -> int:
             f"--{name.replace('_', '-')}" for name in _DDAD_ONLY if getattr(args, name) is not None
         ]
         if given:
-            raise ValueError(
+            raise InputError(
                 f"{', '.join(given)} only apply to --dataset ddad, got them with "
                 f"--dataset {dataset or 'synthetic'}"
             )
         # The run's own data set: its config says which one (and where KITTI was built).
         trained = TRAINED_DATASETS[read_run_config(args.workdir).data.dataset]
         if dataset is not None and dataset != trained:
-            raise ValueError(
+            raise InputError(
                 f"--dataset {dataset} does not match the run: {args.workdir!r} was trained on "
                 f"{trained}; leave --dataset out (or pass --dataset {trained} or ddad)"
             )
@@ -444,7 +450,7 @@ def main(argv=None) -> int:
             from ed_jax.train.kitti_source import KITTI_SPLITS
 
             if split not in KITTI_SPLITS:
-                raise ValueError(
+                raise InputError(
                     f"--split {split!r} is not a split of kitti_eigen, the run's data set "
                     f"(choose from {', '.join(KITTI_SPLITS)}; test_shifted and val exist only "
                     "for synthetic_roads)"
@@ -459,7 +465,7 @@ def main(argv=None) -> int:
             result = evaluate_workdir(args.workdir, split)
     else:
         if args.ddad_root is None:
-            raise ValueError("--ddad-root is required with --dataset ddad, got none")
+            raise InputError("--ddad-root is required with --dataset ddad, got none")
         split = args.split or DDAD_DEFAULT_SPLIT
         result = evaluate_ddad_workdir(
             args.workdir,

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 from data_pipelines.derived_fields import compute_embodied_depth  # noqa: E402
 from data_pipelines.synthetic_examples import generate_example  # noqa: E402
 from data_pipelines.synthetic_scene import SceneConfig  # noqa: E402
-from experiments import cli
+from ed_jax import cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_samples" / "raw" / "2011_09_26"
@@ -125,8 +125,8 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--out", default=str(REPO / "docs" / "images" / "data_synthetic_vs_kitti.png")
     )
-    parser.add_argument("--height", type=int, default=188)
-    parser.add_argument("--width", type=int, default=621)
+    parser.add_argument("--height", type=cli.positive_int, default=188)
+    parser.add_argument("--width", type=cli.positive_int, default=621)
     args = parser.parse_args(argv)
     rows = synthetic_rows((args.height, args.width))
     kitti = kitti_row()

@@ -24,7 +24,8 @@ import pathlib
 import cv2
 import numpy as np
 
-from experiments import cli
+from ed_jax import cli
+from ed_jax.errors import InputError
 
 
 def read_camera(path: pathlib.Path, camera_height: float):
@@ -54,12 +55,12 @@ def read_labels(args, rgb: np.ndarray) -> np.ndarray:
         labels = read_label_png(args.labels)
     elif args.segmenter:
         if not args.segmenter.startswith("onnx:"):
-            raise ValueError(f"--segmenter must be onnx:PATH, got {args.segmenter!r}")
+            raise InputError(f"--segmenter must be onnx:PATH, got {args.segmenter!r}")
         labels = OnnxSegmenter(args.segmenter[len("onnx:") :]).segment(rgb)
     else:
-        raise ValueError("give --labels PNG or --segmenter onnx:PATH")
+        raise InputError("give --labels PNG or --segmenter onnx:PATH")
     if labels.shape != rgb.shape[:2]:
-        raise ValueError(f"labels shape {labels.shape} differs from the image's {rgb.shape[:2]}")
+        raise InputError(f"labels shape {labels.shape} differs from the image's {rgb.shape[:2]}")
     return labels
 
 
@@ -73,7 +74,7 @@ def predict_depth(args) -> dict:
 
     bgr = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise ValueError(f"--image {args.image!r} is not a readable image")
+        raise InputError(f"--image {args.image!r} is not a readable image")
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     height0, width0 = rgb.shape[:2]
     K, normal, offset, camera_hw = read_camera(pathlib.Path(args.camera), args.camera_height)
@@ -129,7 +130,7 @@ def predict_depth(args) -> dict:
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), png):
-        raise ValueError(f"--out {str(out)!r} could not be written (use a .png path)")
+        raise InputError(f"--out {str(out)!r} could not be written (use a .png path)")
     if args.figure:
         from ed_jax.eval.figures import save_result_figure
 

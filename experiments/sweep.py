@@ -14,8 +14,8 @@ import json
 import pathlib
 import re
 
+from ed_jax import cli
 from ed_jax.eval.metrics import METRIC_NAMES
-from experiments import cli
 from experiments.configs import get_config, parse_assignments, sweep_points
 from experiments.train import run_experiment
 

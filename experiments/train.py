@@ -25,8 +25,9 @@ import time
 import jax
 import numpy as np
 
+from ed_jax import cli
 from ed_jax.atomic_file import atomic_file
-from experiments import cli
+from ed_jax.errors import InputError, output_directory, read_json_file
 from experiments.configs import (
     ExperimentConfig,
     config_from_dict,
@@ -59,7 +60,7 @@ def load_split(config: ExperimentConfig, split: str, featurizer) -> dict:
     from ed_jax.train import data_sources
 
     if config.data.dataset != "synthetic_roads":
-        raise ValueError(
+        raise InputError(
             f"load_split reads dataset 'synthetic_roads' in memory; {config.data.dataset!r} is "
             "streamed from TFDS (load_kitti, ed_jax.train.kitti_source)"
         )
@@ -111,7 +112,7 @@ class Run:
         self.config = config
         n_devices = config.num_devices or jax.device_count()
         if config.batch_size % n_devices:
-            raise ValueError(
+            raise InputError(
                 f"batch_size {config.batch_size} must be divisible by the {n_devices} devices"
             )
         self.mesh = sharding.make_data_mesh(n_devices) if n_devices > 1 else None
@@ -199,7 +200,7 @@ def evaluate_kitti(run: Run, state, split, *, figure_examples: int = 0):
     protocol = protocols.get_protocol(config.data.eval_protocol)
     indices, gt_kind = kitti_source.scored_indices(split)
     if not indices:
-        raise ValueError(f"{split.name} has no frame with ground truth to score")
+        raise InputError(f"{split.name} has no frame with ground truth to score")
     examples = kitti_source.KittiExamples(split, config.model.image_size, full_depth=True)
     batch_size = min(8, len(indices))
     predictor = run.predictor(batch_size)
@@ -289,7 +290,7 @@ def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
     """Writes ``workdir/config.json``; ValueError if the directory holds another run."""
     path = workdir / "config.json"
     if path.exists() and (workdir / "checkpoints").exists():
-        old = json.loads(path.read_text())
+        old = read_json_file(path, what="run config")
         if old != config_dict:
             # Written by an earlier version, the file lacks the settings added since; they
             # take their defaults (the behaviour of that version), so compare what the file
@@ -297,17 +298,20 @@ def _check_config_file(workdir: pathlib.Path, config_dict: dict) -> None:
             try:
                 old = to_dict(config_from_dict(old))
             except ValueError as error:
-                raise ValueError(
+                raise InputError(
                     f"workdir {str(workdir)!r}: its config.json cannot be read by this version "
                     f"({error}); use a new --workdir"
                 ) from None
             changed = _differences(old, config_dict)
             if changed:
-                raise ValueError(
+                raise InputError(
                     f"workdir {str(workdir)!r} holds a run with another configuration "
                     f"(differs in {changed}); use a new --workdir or delete it"
                 )
-    path.write_text(json.dumps(config_dict, indent=2) + "\n")
+    # Whole or not at all: a kill mid-write must not leave a truncated config.json, which
+    # would stop the run from ever resuming.
+    with atomic_file(path) as file:
+        file.write((json.dumps(config_dict, indent=2) + "\n").encode("utf-8"))
 
 
 def data_version(config: ExperimentConfig) -> str:
@@ -397,8 +401,7 @@ def run_experiment(
         # Every data problem (split names, a missing field, an unbuilt data set) is found
         # before the text encoder is built and anything is written.
         kitti_source.check_dataset(config.data, config.model, ("train", *eval_splits))
-    workdir = pathlib.Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
+    workdir = output_directory(workdir, what="workdir")
     config_dict = to_dict(config)
     _check_config_file(workdir, config_dict)
     data = data_version(config)
@@ -424,7 +427,7 @@ def run_experiment(
     if kitti:
         processes = jax.process_count()
         if config.batch_size % processes:
-            raise ValueError(
+            raise InputError(
                 f"batch_size {config.batch_size} must be divisible by the {processes} processes"
             )
         train_split = load_kitti(config, "train", featurizer)

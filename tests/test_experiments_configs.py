@@ -38,9 +38,9 @@ def test_dotted_overrides_are_parsed_and_type_checked_without_eval():
     )
     with pytest.raises(ValueError, match="batch_size must be int"):
         configs.get_config("small", {"batch_size": 2.5})
-    with pytest.raises(ValueError, match="use_td must be bool"):
+    with pytest.raises(ValueError, match="model.use_td must be bool"):
         configs.get_config("small", {"model.use_td": 1})
-    with pytest.raises(ValueError, match="unknown config field 'latnt_dim'"):
+    with pytest.raises(ValueError, match="unknown config key 'model.latnt_dim'"):
         configs.get_config("small", {"model.latnt_dim": 3})
     with pytest.raises(ValueError, match="key=value"):
         overrides.parse_assignments(["p_text"])

@@ -12,7 +12,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from experiments import cli, evaluate
+from ed_jax import cli
+from experiments import evaluate
 
 
 @pytest.fixture(scope="module")

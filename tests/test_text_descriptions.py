@@ -4,6 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
+from ed_jax.errors import InputError
 from ed_jax.text import (
     CaptionFiles,
     SceneCaptioner,
@@ -203,7 +204,7 @@ def test_caption_files_mirror_the_image_tree(tmp_path):
     written.write_text("a street with cars\n\n  two   people walking.\n")
     assert files.caption(images / relative) == "a street with cars. two people walking."
     assert files.caption_example({"image_path": relative.encode()}) == files.caption(relative)
-    with pytest.raises(FileNotFoundError, match="0000000006.txt"):
+    with pytest.raises(InputError, match="0000000006.txt"):
         files.caption(relative.replace("05.png", "06.png"))
     with pytest.raises(ValueError, match="not under image_root"):
         files.caption(tmp_path / "elsewhere" / "x.png")

@@ -49,6 +49,7 @@ from data_pipelines.ddad.frames import (
     iter_ddad_frames,
     resize_rgb,
 )
+from ed_jax.errors import InputError
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
 
 MANUAL_DOWNLOAD_INSTRUCTIONS = """\
@@ -101,17 +102,17 @@ class DdadConfig(tfds.core.BuilderConfig):
 
     def __post_init__(self):
         if not self.cameras:
-            raise ValueError(f"cameras must name at least one camera, got {self.cameras!r}")
+            raise InputError(f"cameras must name at least one camera, got {self.cameras!r}")
         if len(self.image_size) != 2 or min(self.image_size) <= 0:
-            raise ValueError(f"image_size must be (height, width) > 0, got {self.image_size!r}")
+            raise InputError(f"image_size must be (height, width) > 0, got {self.image_size!r}")
         if self.captions and not self.embodied:
-            raise ValueError("captions need embodied=True (they describe the embodied depth)")
+            raise InputError("captions need embodied=True (they describe the embodied depth)")
 
 
 def _png(array: np.ndarray) -> bytes:
     ok, encoded = cv2.imencode(".png", array)
     if not ok:
-        raise ValueError(f"could not PNG-encode an array of {array.dtype} {array.shape}")
+        raise InputError(f"could not PNG-encode an array of {array.dtype} {array.shape}")
     return encoded.tobytes()
 
 
@@ -120,7 +121,7 @@ def _resolve_segmenter(segmenter, root: pathlib.Path):
     if segmenter is None or hasattr(segmenter, "segment"):
         return segmenter
     if not isinstance(segmenter, str):
-        raise ValueError(f"segmenter must be a Segmenter or a spec string, got {segmenter!r}")
+        raise InputError(f"segmenter must be a Segmenter or a spec string, got {segmenter!r}")
     if segmenter.startswith("onnx:"):
         return make_ddad_segmenter(segmenter[len("onnx:") :])
     from ed_jax.embodied.segmenter import make_segmenter
@@ -214,7 +215,7 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
         if self.builder_config.embodied:
             segmenter = _resolve_segmenter(self._segmenter_spec, scene_dataset.parent)
             if segmenter is None:
-                raise ValueError(
+                raise InputError(
                     "segmenter is required for the embodied config, got None; pass "
                     "segmenter='onnx:PATH' or use the 'no_embodied' config"
                 )
@@ -234,7 +235,7 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
         config = self.builder_config
         height, width = config.image_size
         if tuple(frame.image_size) != DDAD_FULL_SIZE:
-            raise ValueError(
+            raise InputError(
                 f"image size of {frame.key} must be {DDAD_FULL_SIZE} (DDAD), got {frame.image_size}"
             )
         full = frame.load_image()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from data_pipelines.ddad.poses import invert_pose
+from ed_jax.errors import InputError
 from ed_jax.geometry.ground_plane import plane_from_extrinsics
 
 #: Road in the DDAD vehicle frame: n_w·X_v = h_w with n_w pointing down (z up).
@@ -36,9 +37,9 @@ def camera_ground_plane(camera_to_vehicle) -> tuple[np.ndarray, float]:
     """
     transform = np.asarray(camera_to_vehicle, np.float64)
     if transform.shape != (4, 4) or not np.all(np.isfinite(transform)):
-        raise ValueError(f"camera_to_vehicle must be a finite [4, 4] matrix, got {transform.shape}")
+        raise InputError(f"camera_to_vehicle must be a finite [4, 4] matrix, got {transform.shape}")
     if transform[2, 3] <= 0:
-        raise ValueError(
+        raise InputError(
             f"camera height (extrinsic z) must be > 0 above the road, got {transform[2, 3]}"
         )
     vehicle_to_camera = invert_pose(transform)

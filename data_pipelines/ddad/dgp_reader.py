@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pathlib
 from collections.abc import Mapping
 
@@ -25,6 +26,7 @@ import cv2
 import numpy as np
 
 from data_pipelines.ddad.poses import pose_from_json
+from ed_jax.errors import InputError
 
 #: DGP's ``DatasetSplit`` enum (dgp/proto/dataset.proto): JSON keys are these numbers.
 SPLIT_IDS = {"train": "0", "val": "1", "test": "2", "train_overfit": "3"}
@@ -112,14 +114,40 @@ class DgpScene:
         return self.calibrations[sample.calibration_key]
 
 
+def contained_path(root: pathlib.Path, relative: str, *, source: pathlib.Path) -> pathlib.Path:
+    """``root / relative``, refused unless it lies inside ``root``.
+
+    A downloaded data set names its own files; one that names ``../../etc/passwd`` or an
+    absolute path must not make the reader open files outside the data root.
+
+    Args:
+      root: the folder the names are relative to.
+      relative: a file name from the data set's JSON.
+      source: the JSON file that holds the name (for the message).
+
+    Raises:
+      InputError: the name is absolute or climbs out of ``root``.
+    """
+    if not isinstance(relative, str) or not relative:
+        raise InputError(f"{source}: file name must be a non-empty string, got {relative!r}")
+    # Judged on the name alone (not through symbolic links): a manual-download folder whose
+    # scene folders are links to where the data lies is the user's own arrangement.
+    normalised = os.path.normpath(relative)
+    if os.path.isabs(normalised) or normalised == ".." or normalised.startswith("../"):
+        raise InputError(
+            f"{source}: file name {relative!r} points outside the data folder {str(root)!r}"
+        )
+    return root / relative
+
+
 def _read_json(path: pathlib.Path) -> dict:
     try:
         with open(path, encoding="utf-8") as stream:
             return json.load(stream)
     except FileNotFoundError as error:
-        raise ValueError(f"path does not exist: {path}") from error
+        raise InputError(f"path does not exist: {path}") from error
     except json.JSONDecodeError as error:
-        raise ValueError(f"path is not valid JSON: {path} ({error})") from error
+        raise InputError(f"path is not valid JSON: {path} ({error})") from error
 
 
 def read_scene_dataset(path) -> dict[str, list[pathlib.Path]]:
@@ -139,10 +167,12 @@ def read_scene_dataset(path) -> dict[str, list[pathlib.Path]]:
     content = _read_json(path)
     splits = content.get("scene_splits")
     if not isinstance(splits, Mapping):
-        raise ValueError(f"path has no 'scene_splits' object (not a DGP scene dataset): {path}")
+        raise InputError(f"path has no 'scene_splits' object (not a DGP scene dataset): {path}")
     names = {number: name for name, number in SPLIT_IDS.items()}
     return {
-        names.get(str(key), str(key)): [path.parent / name for name in value.get("filenames", [])]
+        names.get(str(key), str(key)): [
+            contained_path(path.parent, name, source=path) for name in value.get("filenames", [])
+        ]
         for key, value in splits.items()
     }
 
@@ -165,16 +195,19 @@ def _parse_calibration(content: Mapping) -> DgpCalibration:
     return DgpCalibration(intrinsics=intrinsics, extrinsics=extrinsics)
 
 
-def _parse_datum(entry: Mapping) -> DgpDatum:
+def _parse_datum(entry: Mapping, scene_json: pathlib.Path) -> DgpDatum:
     (kind, body), *_ = entry["datum"].items()
     if kind not in ("image", "point_cloud"):
-        raise ValueError(f"datum kind must be 'image' or 'point_cloud', got {kind!r}")
+        raise InputError(f"datum kind must be 'image' or 'point_cloud', got {kind!r}")
     size = (int(body["height"]), int(body["width"])) if kind == "image" else None
     return DgpDatum(
         name=entry["id"]["name"],
         key=entry["key"],
         kind=kind,
-        filename=body["filename"],
+        # Checked here, so a scene that names files outside its folder fails when it is read.
+        filename=contained_path(scene_json.parent, body["filename"], source=scene_json)
+        .relative_to(scene_json.parent)
+        .as_posix(),
         pose=pose_from_json(body["pose"]),
         timestamp=str(entry["id"].get("timestamp", "")),
         image_size=size,
@@ -197,17 +230,19 @@ def read_scene(path) -> DgpScene:
     path = pathlib.Path(path)
     content = _read_json(path)
     try:
-        datums = {entry["key"]: _parse_datum(entry) for entry in content["data"]}
+        datums = {entry["key"]: _parse_datum(entry, path) for entry in content["data"]}
         samples, calibrations = [], {}
         for index, sample in enumerate(content["samples"]):
             key = sample["calibration_key"]
             if key not in calibrations:
-                table = _read_json(path.parent / "calibration" / f"{key}.json")
+                table = _read_json(
+                    contained_path(path.parent / "calibration", f"{key}.json", source=path)
+                )
                 calibrations[key] = _parse_calibration(table)
             members = {datums[k].name: datums[k] for k in sample["datum_keys"]}
             samples.append(DgpSample(index=index, calibration_key=key, datums=members))
     except KeyError as error:
-        raise ValueError(f"scene JSON {path} lacks field or datum {error}") from error
+        raise InputError(f"scene JSON {path} lacks field or datum {error}") from error
     return DgpScene(
         directory=path.parent, name=path.parent.name, samples=samples, calibrations=calibrations
     )
@@ -217,13 +252,13 @@ def load_point_cloud(path) -> np.ndarray:
     """LiDAR sweep of a DGP ``.npz`` (key ``data``), without unpickling. [N, C] float64."""
     path = pathlib.Path(path)
     if not path.exists():
-        raise ValueError(f"path does not exist: {path}")
+        raise InputError(f"path does not exist: {path}")
     with np.load(path, allow_pickle=False) as archive:
         if "data" not in archive:
-            raise ValueError(f"point cloud file {path} has no 'data' array: {list(archive)}")
+            raise InputError(f"point cloud file {path} has no 'data' array: {list(archive)}")
         points = np.asarray(archive["data"], np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"point cloud in {path} must have shape [N, >=3], got {points.shape}")
+        raise InputError(f"point cloud in {path} must have shape [N, >=3], got {points.shape}")
     return points
 
 
@@ -231,5 +266,5 @@ def load_image(path) -> np.ndarray:
     """RGB image of any format OpenCV reads (DDAD: PNG; the test scene: JPEG). [H, W, 3] uint8."""
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"path is not a readable image: {path}")
+        raise InputError(f"path is not a readable image: {path}")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from data_pipelines.ddad.frames import DDAD_INPUT_SIZE, DdadFrame
+from ed_jax.errors import InputError
 from ed_jax.eval.ddad_protocol import DdadEvaluator
 
 #: predict(image uint8 [h, w, 3], K [3, 3] at (h, w), frame) -> depth [h', w'] metres.
@@ -44,6 +45,6 @@ def evaluate_predictions(
         image = frame.load_image(input_size)
         depth = np.asarray(predict(image, frame.intrinsics(input_size), frame), np.float32)
         if depth.ndim != 2:
-            raise ValueError(f"predict must return depth [H, W], got shape {depth.shape}")
+            raise InputError(f"predict must return depth [H, W], got shape {depth.shape}")
         per_frame[frame.key] = evaluator.add(frame.camera, depth, frame.ground_truth())
     return {**evaluator.result(), "frames": per_frame}

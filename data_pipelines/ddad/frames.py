@@ -16,6 +16,7 @@ import numpy as np
 from data_pipelines.ddad import ground_truth
 from data_pipelines.ddad.camera_plane import camera_ground_plane
 from data_pipelines.ddad.dgp_reader import DgpScene, load_image, read_scene, read_scene_dataset
+from ed_jax.errors import InputError
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
 from ed_jax.geometry.intrinsics import resize_intrinsics
 
@@ -42,12 +43,12 @@ def find_scene_dataset(root) -> pathlib.Path:
     if root.is_file():
         return root
     if not root.is_dir():
-        raise ValueError(f"root does not exist: {root}")
+        raise InputError(f"root does not exist: {root}")
     if (root / DDAD_SCENE_DATASET).is_file():
         return root / DDAD_SCENE_DATASET
     candidates = sorted(root.glob("scene_dataset*.json"))
     if len(candidates) != 1:
-        raise ValueError(
+        raise InputError(
             f"root must hold {DDAD_SCENE_DATASET} or one scene_dataset*.json, found "
             f"{[c.name for c in candidates]} in {root}"
         )
@@ -165,12 +166,12 @@ def iter_ddad_frames(
     """
     splits = read_scene_dataset(find_scene_dataset(root))
     if split not in splits:
-        raise ValueError(f"split must be one of {sorted(splits)}, got {split!r}")
+        raise InputError(f"split must be one of {sorted(splits)}, got {split!r}")
     cameras = tuple(cameras)
     if not cameras:
-        raise ValueError("cameras must name at least one camera, got none")
+        raise InputError("cameras must name at least one camera, got none")
     if masks_dir is not None and not pathlib.Path(masks_dir).is_dir():
-        raise ValueError(f"masks_dir is not a folder: {masks_dir}")
+        raise InputError(f"masks_dir is not a folder: {masks_dir}")
     for scene_path in splits[split]:
         if scenes is not None and scene_path.parent.name not in scenes:
             continue

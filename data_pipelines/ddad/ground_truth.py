@@ -30,6 +30,7 @@ import numpy as np
 
 from data_pipelines.ddad.dgp_reader import DgpCalibration, DgpDatum, DgpScene, load_point_cloud
 from data_pipelines.ddad.poses import invert_pose, transform_points
+from ed_jax.errors import InputError
 from ed_jax.geometry.intrinsics import resize_intrinsics
 from ed_jax.geometry.rays import scatter_nearest
 
@@ -51,7 +52,7 @@ def lidar_to_camera_from_extrinsics(
     """
     for name in (lidar_name, camera_name):
         if name not in calibration.extrinsics:
-            raise ValueError(f"sensor {name!r} not in calibration {list(calibration.extrinsics)}")
+            raise InputError(f"sensor {name!r} not in calibration {list(calibration.extrinsics)}")
     return invert_pose(calibration.extrinsics[camera_name]) @ calibration.extrinsics[lidar_name]
 
 
@@ -73,15 +74,15 @@ def project_to_depth_map(
       ValueError: on a bad shape, size or collision rule.
     """
     if collision not in COLLISIONS:
-        raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
+        raise InputError(f"collision must be one of {COLLISIONS}, got {collision!r}")
     if int(height) <= 0 or int(width) <= 0:
-        raise ValueError(f"height and width must be positive, got {height}x{width}")
+        raise InputError(f"height and width must be positive, got {height}x{width}")
     points = np.asarray(points_camera, np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points_camera must have shape [N, >=3], got {points.shape}")
+        raise InputError(f"points_camera must have shape [N, >=3], got {points.shape}")
     K = np.asarray(K, np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise ValueError(f"K must be a finite [3, 3] matrix, got shape {K.shape}")
+        raise InputError(f"K must be a finite [3, 3] matrix, got shape {K.shape}")
     points = points[points[:, 2] > 0, :3]
     projected = points @ K.T
     u = np.floor(projected[:, 0] / projected[:, 2]).astype(np.int64)
@@ -104,7 +105,7 @@ def read_self_occlusion_mask(path, image_size: tuple[int, int] | None = None) ->
     """
     mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if mask is None:
-        raise ValueError(f"path is not a readable mask image: {path}")
+        raise InputError(f"path is not a readable mask image: {path}")
     if image_size is not None and tuple(mask.shape) != tuple(image_size):
         mask = cv2.resize(mask, (image_size[1], image_size[0]), interpolation=cv2.INTER_NEAREST)
     return mask > 127
@@ -114,7 +115,7 @@ def self_occlusion_mask_path(masks_dir, camera: str) -> pathlib.Path:
     """Mask file of a camera: ``masks_dir / "01.png"`` for "CAMERA_01"."""
     suffix = camera.rsplit("_", 1)[-1]
     if not suffix.isdigit():
-        raise ValueError(f"camera must be named like 'CAMERA_01', got {camera!r}")
+        raise InputError(f"camera must be named like 'CAMERA_01', got {camera!r}")
     return pathlib.Path(masks_dir) / f"{suffix}.png"
 
 
@@ -146,11 +147,11 @@ def camera_ground_truth(
       depth: [height, width] float32 metres, 0 = no LiDAR point (or masked out).
     """
     if not 0 <= sample_index < len(scene.samples):
-        raise ValueError(f"sample_index must be in [0, {len(scene.samples)}), got {sample_index}")
+        raise InputError(f"sample_index must be in [0, {len(scene.samples)}), got {sample_index}")
     sample = scene.samples[sample_index]
     for name in (lidar, camera):
         if name not in sample.datums:
-            raise ValueError(f"sensor {name!r} not in sample: {sorted(sample.datums)}")
+            raise InputError(f"sensor {name!r} not in sample: {sorted(sample.datums)}")
     lidar_datum, camera_datum = sample.datums[lidar], sample.datums[camera]
     calibration = scene.calibration(sample)
     if use_extrinsics:
@@ -167,6 +168,6 @@ def camera_ground_truth(
     if valid_mask is not None:
         valid_mask = np.asarray(valid_mask, bool)
         if valid_mask.shape != depth.shape:
-            raise ValueError(f"valid_mask must have shape {depth.shape}, got {valid_mask.shape}")
+            raise InputError(f"valid_mask must have shape {depth.shape}, got {valid_mask.shape}")
         depth = np.where(valid_mask, depth, 0.0).astype(np.float32)
     return depth

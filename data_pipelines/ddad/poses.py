@@ -16,6 +16,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 def quaternion_to_rotation(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     """Rotation matrix of a Hamilton quaternion (scalar first); normalises the input.
@@ -32,7 +34,7 @@ def quaternion_to_rotation(qw: float, qx: float, qy: float, qz: float) -> np.nda
     q = np.array([qw, qx, qy, qz], np.float64)
     norm = float(np.linalg.norm(q))
     if not np.all(np.isfinite(q)) or norm < 1e-12:
-        raise ValueError(f"quaternion must be finite and non-zero, got (qw, qx, qy, qz) = {q}")
+        raise InputError(f"quaternion must be finite and non-zero, got (qw, qx, qy, qz) = {q}")
     w, x, y, z = q / norm
     return np.array(
         [
@@ -60,12 +62,12 @@ def pose_from_json(pose: Mapping) -> np.ndarray:
         quaternion = [float(rotation.get(k, 0.0)) for k in ("qw", "qx", "qy", "qz")]
         offset = [float(translation.get(k, 0.0)) for k in ("x", "y", "z")]
     except (KeyError, TypeError, AttributeError) as error:
-        raise ValueError(
+        raise InputError(
             f"pose must hold 'rotation' and 'translation' objects, got {pose}"
         ) from error
     # protobuf's JSON printer omits fields equal to 0, hence the .get defaults above.
     if not np.all(np.isfinite(offset)):
-        raise ValueError(f"pose translation must be finite, got {translation}")
+        raise InputError(f"pose translation must be finite, got {translation}")
     transform = np.eye(4)
     transform[:3, :3] = quaternion_to_rotation(*quaternion)
     transform[:3, 3] = offset
@@ -76,7 +78,7 @@ def invert_pose(transform) -> np.ndarray:
     """Inverse of a rigid 4×4 transform (Rᵀ, −Rᵀt), exact for orthonormal R. [4, 4] float64."""
     transform = np.asarray(transform, np.float64)
     if transform.shape != (4, 4):
-        raise ValueError(f"transform must have shape (4, 4), got {transform.shape}")
+        raise InputError(f"transform must have shape (4, 4), got {transform.shape}")
     rotation, offset = transform[:3, :3], transform[:3, 3]
     inverse = np.eye(4)
     inverse[:3, :3] = rotation.T
@@ -93,5 +95,5 @@ def transform_points(transform, points) -> np.ndarray:
     transform = np.asarray(transform, np.float64)
     points = np.asarray(points, np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points must have shape [N, >=3], got {points.shape}")
+        raise InputError(f"points must have shape [N, >=3], got {points.shape}")
     return points[:, :3] @ transform[:3, :3].T + transform[:3, 3]

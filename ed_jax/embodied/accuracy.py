@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 @dataclasses.dataclass
 class ErrorSums:
@@ -52,7 +54,7 @@ def error_sums(depth: np.ndarray, gt: np.ndarray, *, max_depth: float = 80.0) ->
     depth = np.asarray(depth, np.float64)
     gt = np.asarray(gt, np.float64)
     if depth.shape != gt.shape:
-        raise ValueError(f"depth {depth.shape} and gt {gt.shape} must have one shape")
+        raise InputError(f"depth {depth.shape} and gt {gt.shape} must have one shape")
     valid = (gt > 0) & (gt <= max_depth) & (depth > 0) & np.isfinite(depth)
     d, g = depth[valid], gt[valid]
     relative = np.abs(d - g) / g

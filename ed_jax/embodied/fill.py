@@ -21,6 +21,8 @@ import cv2
 import numba
 import numpy as np
 
+from ed_jax.errors import InputError
+
 FILL_METHODS = ("fast", "telea")
 _TELEA_SCALE = 1000.0  # inpaint millimetres, see fill_telea
 
@@ -29,12 +31,12 @@ def _check(depth: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, np.ndarray
     depth = np.asarray(depth, dtype=np.float32)
     holes = np.asarray(holes, dtype=bool)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape [H, W], got {depth.shape}")
+        raise InputError(f"depth must have shape [H, W], got {depth.shape}")
     if holes.shape != depth.shape:
-        raise ValueError(f"holes must have the shape of depth {depth.shape}, got {holes.shape}")
+        raise InputError(f"holes must have the shape of depth {depth.shape}, got {holes.shape}")
     if not np.isfinite(depth).all():
         if not np.isfinite(depth[~holes]).all():
-            raise ValueError("depth must be finite outside the holes")
+            raise InputError("depth must be finite outside the holes")
         depth = np.where(holes, np.float32(0), depth)
     return depth, holes
 
@@ -53,7 +55,7 @@ def fill_telea(depth: np.ndarray, holes: np.ndarray, *, radius: float = 5.0) -> 
     """
     depth, holes = _check(depth, holes)
     if radius <= 0:
-        raise ValueError(f"radius must be > 0, got {radius}")
+        raise InputError(f"radius must be > 0, got {radius}")
     if not holes.any() or holes.all():
         return np.where(holes, np.float32(0), depth)
     # OpenCV's Telea (written for 8-bit intensities) leaves a checkerboard of about ±1.5
@@ -209,7 +211,7 @@ def fill_pyramid(
     if out is None:
         out = np.empty(depth.shape, np.float32)
     elif out.shape != depth.shape or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise ValueError(
+        raise InputError(
             f"out must be C-contiguous float32 {depth.shape}, got {out.dtype} {out.shape}"
         )
     if not holes.any() or holes.all():
@@ -239,12 +241,12 @@ def fill_holes(
 ) -> np.ndarray:
     """Fills ``holes`` of a [H, W] or [B, H, W] depth map with ``method`` ("fast" or "telea")."""
     if method not in FILL_METHODS:
-        raise ValueError(f"fill method must be one of {FILL_METHODS}, got {method!r}")
+        raise InputError(f"fill method must be one of {FILL_METHODS}, got {method!r}")
     depth = np.asarray(depth, dtype=np.float32)
     holes = np.asarray(holes, dtype=bool)
     if depth.ndim == 3:
         if holes.shape != depth.shape:
-            raise ValueError(f"holes must have the shape of depth {depth.shape}, got {holes.shape}")
+            raise InputError(f"holes must have the shape of depth {depth.shape}, got {holes.shape}")
         return np.stack(
             [
                 fill_holes(d, m, method=method, radius=radius)

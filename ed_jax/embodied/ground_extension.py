@@ -39,6 +39,7 @@ import numba
 import numpy as np
 
 from ed_jax.embodied.label_sets import GROUND_BIT, VERTICAL_BIT
+from ed_jax.errors import InputError
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -168,7 +169,7 @@ def segments_from(labels: np.ndarray, instances: np.ndarray | None) -> np.ndarra
         return labels
     instances = np.asarray(instances)
     if instances.shape != labels.shape:
-        raise ValueError(
+        raise InputError(
             f"instances must have the shape of labels {labels.shape}, got {instances.shape}"
         )
     # Instance ids live above 255 so that they never collide with a bare label id.
@@ -202,19 +203,19 @@ def extend_ground(
     vertical = np.asarray(vertical, dtype=bool)
     segments = np.asarray(segments)
     if ground_depth.ndim not in (2, 3):
-        raise ValueError(f"ground_depth must be [H, W] or [B, H, W], got {ground_depth.shape}")
+        raise InputError(f"ground_depth must be [H, W] or [B, H, W], got {ground_depth.shape}")
     checked = [("vertical", vertical), ("segments", segments)]
     if surface is not None:
         surface = np.asarray(surface, dtype=np.float32)
         checked.append(("surface", surface))
     for name, array in checked:
         if array.shape != ground_depth.shape:
-            raise ValueError(
+            raise InputError(
                 f"{name} must have the shape of ground_depth {ground_depth.shape}, "
                 f"got {array.shape}"
             )
     if not np.issubdtype(segments.dtype, np.integer):
-        raise ValueError(f"segments must be integers, got dtype {segments.dtype}")
+        raise InputError(f"segments must be integers, got dtype {segments.dtype}")
     if ground_depth.ndim == 3:
         surfaces = [None] * len(ground_depth) if surface is None else surface
         return np.stack(

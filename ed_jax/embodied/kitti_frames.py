@@ -21,6 +21,7 @@ import pathlib
 import cv2
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry import (
     KittiCalibration,
     project_velodyne,
@@ -58,7 +59,7 @@ def read_depth_png(path: str | pathlib.Path) -> np.ndarray:
     """KITTI depth PNG (uint16 / 256 m, 0 = none) -> float32 [H, W] metres."""
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-        raise ValueError(f"path {str(path)!r} is not a single-channel uint16 depth PNG")
+        raise InputError(f"path {str(path)!r} is not a single-channel uint16 depth PNG")
     return raw.astype(np.float32) / 256.0
 
 
@@ -66,7 +67,7 @@ def read_rgb(path: str | pathlib.Path) -> np.ndarray:
     """uint8 RGB [H, W, 3] (OpenCV reads BGR)."""
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"path {str(path)!r} is not a readable image")
+        raise InputError(f"path {str(path)!r} is not a readable image")
     return np.ascontiguousarray(image[:, :, ::-1])
 
 
@@ -80,7 +81,7 @@ def load_ground_truth(frame: KittiFrame, image_shape: tuple[int, int]) -> np.nda
         ).astype(np.float32)
     depth = read_depth_png(frame.gt_path)
     if depth.shape != (height, width):
-        raise ValueError(
+        raise InputError(
             f"ground truth {frame.gt_path} has shape {depth.shape}, image has {(height, width)}"
         )
     return depth
@@ -153,6 +154,6 @@ def discover_frames(root: str | pathlib.Path) -> list[KittiFrame]:
     """
     root = pathlib.Path(root)
     if not root.is_dir():
-        raise ValueError(f"kitti root {str(root)!r} is not a folder")
+        raise InputError(f"kitti root {str(root)!r} is not a folder")
     frames = _raw_frames(root) + _object_frames(root)
     return sorted(frames, key=lambda f: f.frame_id)

@@ -13,6 +13,8 @@ import dataclasses
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 @dataclasses.dataclass(frozen=True)
 class CityscapesLabel:
@@ -94,7 +96,7 @@ def _check_ids(name: str, ids: frozenset[int]) -> frozenset[int]:
     ids = frozenset(int(i) for i in ids)
     bad = sorted(i for i in ids if not 0 <= i <= 255)
     if bad:
-        raise ValueError(f"{name} must hold label ids in 0..255, got {bad}")
+        raise InputError(f"{name} must hold label ids in 0..255, got {bad}")
     return ids
 
 
@@ -122,7 +124,7 @@ class LabelGroups:
             object.__setattr__(self, field, _check_ids(field, getattr(self, field)))
         overlap = sorted(self.vertical & (self.flat_ground | self.sky))
         if overlap:
-            raise ValueError(f"vertical ids overlap flat_ground/sky ids: {overlap}")
+            raise InputError(f"vertical ids overlap flat_ground/sky ids: {overlap}")
 
 
 # Bit codes of the label groups, one uint8 per pixel (a pixel can be road and flat ground).
@@ -157,7 +159,7 @@ def label_mask(labels: np.ndarray, ids: frozenset[int]) -> np.ndarray:
     labels = np.asarray(labels)
     if labels.dtype != np.uint8:
         if labels.size and (labels.min() < 0 or labels.max() > 255):
-            raise ValueError(
+            raise InputError(
                 f"labels must be label ids in 0..255, got range [{labels.min()}, {labels.max()}]"
             )
         labels = labels.astype(np.uint8)

@@ -14,6 +14,7 @@ import math
 import jax
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry import (
     fit_plane_least_squares,
     fit_plane_ransac,
@@ -100,7 +101,7 @@ def lidar_plane(
     sparse_depth = np.asarray(sparse_depth, np.float32)
     road_mask = np.asarray(road_mask, bool)
     if sparse_depth.shape != road_mask.shape or sparse_depth.ndim != 2:
-        raise ValueError(
+        raise InputError(
             f"sparse_depth and road_mask must be [H, W] of one shape, got {sparse_depth.shape} "
             f"and {road_mask.shape}"
         )

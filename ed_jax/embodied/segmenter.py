@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image
 
 from ed_jax.embodied.label_sets import TRAIN_ID_TO_LABEL_ID
+from ed_jax.errors import InputError
 
 
 class Segmenter(Protocol):
@@ -30,12 +31,12 @@ def read_label_png(path: str | pathlib.Path) -> np.ndarray:
     """Reads a single-channel label-id PNG as uint8 [H, W]."""
     labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if labels is None:
-        raise ValueError(f"path {str(path)!r} is not a readable label image")
+        raise InputError(f"path {str(path)!r} is not a readable label image")
     if labels.ndim != 2:
-        raise ValueError(f"label image {str(path)!r} must have one channel, got {labels.shape}")
+        raise InputError(f"label image {str(path)!r} must have one channel, got {labels.shape}")
     if labels.dtype != np.uint8:
         if labels.max() > 255:
-            raise ValueError(f"label image {str(path)!r} holds ids above 255")
+            raise InputError(f"label image {str(path)!r} holds ids above 255")
         labels = labels.astype(np.uint8)
     return labels
 
@@ -61,20 +62,20 @@ class LabelFileSegmenter:
         try:
             relative = image_path.relative_to(pathlib.Path(self.image_root).resolve())
         except ValueError:
-            raise ValueError(
+            raise InputError(
                 f"image_path {str(image_path)!r} is not under image_root {str(self.image_root)!r}"
             ) from None
         return pathlib.Path(self.labels_root) / relative.with_suffix(".png")
 
     def segment(self, image: np.ndarray, *, image_path: str | None = None) -> np.ndarray:
         if image_path is None:
-            raise ValueError("image_path is required by LabelFileSegmenter, got None")
+            raise InputError("image_path is required by LabelFileSegmenter, got None")
         path = self.label_path(image_path)
         if not path.exists():
-            raise ValueError(f"no label map for image_path {image_path!r} (looked at {path})")
+            raise InputError(f"no label map for image_path {image_path!r} (looked at {path})")
         labels = read_label_png(path)
         if image is not None and labels.shape != np.asarray(image).shape[:2]:
-            raise ValueError(
+            raise InputError(
                 f"label map {path} has shape {labels.shape}, image has {np.shape(image)[:2]}"
             )
         return labels
@@ -106,11 +107,11 @@ class OnnxSegmenterConfig:
     def __post_init__(self):
         width, height = self.input_size
         if width <= 0 or height <= 0:
-            raise ValueError(f"input_size must be positive (width, height), got {self.input_size}")
+            raise InputError(f"input_size must be positive (width, height), got {self.input_size}")
         if any(s <= 0 for s in self.std):
-            raise ValueError(f"std must be positive, got {self.std}")
+            raise InputError(f"std must be positive, got {self.std}")
         if self.resize not in ("pil_bilinear", "cv2_linear"):
-            raise ValueError(f"resize must be 'pil_bilinear' or 'cv2_linear', got {self.resize!r}")
+            raise InputError(f"resize must be 'pil_bilinear' or 'cv2_linear', got {self.resize!r}")
 
 
 class OnnxSegmenter:
@@ -133,14 +134,23 @@ class OnnxSegmenter:
 
         model_path = pathlib.Path(model_path)
         if not model_path.is_file():
-            raise ValueError(f"model_path {str(model_path)!r} is not a file")
+            raise InputError(f"model_path {str(model_path)!r} is not a file")
         self.config = config or OnnxSegmenterConfig()
         options = onnxruntime.SessionOptions()
         if threads is not None:
             options.intra_op_num_threads = int(threads)
-        self.session = onnxruntime.InferenceSession(
-            str(model_path), options, providers=["CPUExecutionProvider"]
-        )
+        try:
+            self.session = onnxruntime.InferenceSession(
+                str(model_path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime's own types (InvalidProtobuf, Fail, ...)
+            if "onnxruntime" not in type(error).__module__:
+                raise
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error)
+            raise InputError(
+                f"model_path {str(model_path)!r} is not an ONNX model onnxruntime can load "
+                f"({type(error).__name__}: {reason})"
+            ) from None
         self.input_name = self.config.input_name or self.session.get_inputs()[0].name
         table = np.zeros(256, dtype=np.uint8)
         table[: len(self.config.class_to_label_id)] = self.config.class_to_label_id
@@ -150,7 +160,7 @@ class OnnxSegmenter:
         """uint8 RGB [H, W, 3] -> float32 [1, 3, h, w] network input."""
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise ValueError(f"image must be uint8 RGB [H, W, 3], got {image.dtype} {image.shape}")
+            raise InputError(f"image must be uint8 RGB [H, W, 3], got {image.dtype} {image.shape}")
         width, height = self.config.input_size
         if self.config.resize == "pil_bilinear":
             resized = np.asarray(Image.fromarray(image).resize((width, height), Image.BILINEAR))
@@ -189,7 +199,7 @@ def make_segmenter(
         return OnnxSegmenter(spec[len("onnx:") :])
     folder = spec[len("files:") :] if spec.startswith("files:") else spec
     if not pathlib.Path(folder).is_dir():
-        raise ValueError(f"segmenter spec {spec!r} is neither 'onnx:PATH' nor a label folder")
+        raise InputError(f"segmenter spec {spec!r} is neither 'onnx:PATH' nor a label folder")
     if image_root is None:
-        raise ValueError("image_root is required for a label-file segmenter, got None")
+        raise InputError("image_root is required for a label-file segmenter, got None")
     return LabelFileSegmenter(pathlib.Path(image_root), pathlib.Path(folder))

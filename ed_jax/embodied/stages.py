@@ -34,6 +34,7 @@ from ed_jax.embodied.label_sets import (
     LabelGroups,
     group_codes,
 )
+from ed_jax.errors import InputError
 from ed_jax.geometry import plane_depth
 from ed_jax.geometry.validation import check_intrinsics
 
@@ -91,7 +92,7 @@ class EmbodiedStages:
     def stage(self, name: str) -> np.ndarray:
         """The depth map of stage ``name`` (one of :data:`STAGES`)."""
         if name not in STAGES:
-            raise ValueError(f"stage must be one of {STAGES}, got {name!r}")
+            raise InputError(f"stage must be one of {STAGES}, got {name!r}")
         return getattr(self, name)
 
 
@@ -194,24 +195,24 @@ def _batch_camera(K, plane_normal, plane_offset, batch: int):
     if offset.ndim == 0:
         offset = np.broadcast_to(offset, (batch,))
     if K.shape != (batch, 3, 3):
-        raise ValueError(f"K must have shape [3, 3] or [{batch}, 3, 3], got {K.shape}")
+        raise InputError(f"K must have shape [3, 3] or [{batch}, 3, 3], got {K.shape}")
     if normal.shape != (batch, 3):
-        raise ValueError(f"plane_normal must have shape [3] or [{batch}, 3], got {normal.shape}")
+        raise InputError(f"plane_normal must have shape [3] or [{batch}, 3], got {normal.shape}")
     if offset.shape != (batch,):
-        raise ValueError(f"plane_offset must be a scalar or [{batch}], got {offset.shape}")
+        raise InputError(f"plane_offset must be a scalar or [{batch}], got {offset.shape}")
     check_intrinsics(K)
     # NumPy versions of geometry.validate_plane's checks: its eager jnp ops cost ~0.3 ms a
     # frame, a tenth of the whole pipeline.
     if not (np.isfinite(normal).all() and np.isfinite(offset).all()):
-        raise ValueError(
+        raise InputError(
             f"plane must be finite, got normal {normal.tolist()}, offset {offset.tolist()}"
         )
     norms = np.linalg.norm(normal, axis=-1)
     if np.any(norms < 1e-9):
-        raise ValueError(f"plane_normal must be non-zero, got {normal.tolist()}")
+        raise InputError(f"plane_normal must be non-zero, got {normal.tolist()}")
     normal, offset = normal / norms[:, None], offset / norms
     if not np.all(offset > 0):
-        raise ValueError(f"plane_offset (camera height) must be > 0, got {offset.tolist()}")
+        raise InputError(f"plane_offset (camera height) must be > 0, got {offset.tolist()}")
     return K, normal, offset
 
 
@@ -248,22 +249,22 @@ def embodied_depth_stages(
     """
     labels = np.asarray(labels)
     if labels.ndim not in (2, 3):
-        raise ValueError(f"labels must have shape [H, W] or [B, H, W], got {labels.shape}")
+        raise InputError(f"labels must have shape [H, W] or [B, H, W], got {labels.shape}")
     if labels.dtype != np.uint8:
         if not np.issubdtype(labels.dtype, np.integer):
-            raise ValueError(f"labels must be integer label ids, got dtype {labels.dtype}")
+            raise InputError(f"labels must be integer label ids, got dtype {labels.dtype}")
         if labels.size and (labels.min() < 0 or labels.max() > 255):
-            raise ValueError(
+            raise InputError(
                 f"labels must be label ids in 0..255, got [{labels.min()}, {labels.max()}]"
             )
         labels = labels.astype(np.uint8)
     if not max_depth > 0:
-        raise ValueError(f"max_depth must be > 0, got {max_depth}")
+        raise InputError(f"max_depth must be > 0, got {max_depth}")
     if fill not in FILL_METHODS:
-        raise ValueError(f"fill must be one of {FILL_METHODS}, got {fill!r}")
+        raise InputError(f"fill must be one of {FILL_METHODS}, got {fill!r}")
     sky_depth = float(max_depth if sky_depth is None else sky_depth)
     if not (np.isfinite(sky_depth) and sky_depth > 0):
-        raise ValueError(f"sky_depth must be finite and > 0, got {sky_depth}")
+        raise InputError(f"sky_depth must be finite and > 0, got {sky_depth}")
     single = labels.ndim == 2
     # C order: the kernels are compiled for contiguous maps (a strided crop would compile anew).
     batch_labels = np.ascontiguousarray(labels[None] if single else labels)
@@ -271,7 +272,7 @@ def embodied_depth_stages(
     if instances is not None:
         instances = np.asarray(instances)
         if instances.shape != labels.shape:
-            raise ValueError(
+            raise InputError(
                 f"instances must have the shape of labels {labels.shape}, got {instances.shape}"
             )
         instances = instances[None] if single else instances

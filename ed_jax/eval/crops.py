@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 #: Garg crop as fractions (row start, row end, col start, col end) of the image size.
 GARG_FRACTIONS = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 #: Eigen crop fractions for KITTI.
@@ -28,7 +30,7 @@ GARG_VARIANTS = ("full", "kb")
 
 def _check_size(height: int, width: int) -> None:
     if int(height) <= 0 or int(width) <= 0:
-        raise ValueError(f"height and width must be > 0, got height={height} width={width}")
+        raise InputError(f"height and width must be > 0, got height={height} width={width}")
 
 
 def fraction_crop_mask(height: int, width: int, fractions: tuple[float, float, float, float]):
@@ -62,14 +64,14 @@ def crop_mask(name: str, height: int, width: int) -> np.ndarray:
         return garg_crop_mask(height, width)
     if name == "eigen":
         return eigen_crop_mask(height, width)
-    raise ValueError(f"crop must be one of {CROP_NAMES}, got {name!r}")
+    raise InputError(f"crop must be one of {CROP_NAMES}, got {name!r}")
 
 
 def kb_crop(array: np.ndarray) -> np.ndarray:
     """Cuts the KB crop (bottom 352 rows, centred 1216 columns) from [H, W, ...]."""
     height, width = array.shape[:2]
     if height < KB_CROP_HW[0] or width < KB_CROP_HW[1]:
-        raise ValueError(
+        raise InputError(
             f"array must be at least {KB_CROP_HW} for the KB crop, got {(height, width)}"
         )
     top = height - KB_CROP_HW[0]
@@ -80,10 +82,10 @@ def kb_crop(array: np.ndarray) -> np.ndarray:
 def uncrop_kb(pred: np.ndarray, full_hw: tuple[int, int]) -> np.ndarray:
     """Pastes a [352, 1216] prediction into a zero [H, W] canvas (the reference's uncropping)."""
     if tuple(pred.shape[:2]) != KB_CROP_HW:
-        raise ValueError(f"pred must be {KB_CROP_HW}, got {pred.shape[:2]}")
+        raise InputError(f"pred must be {KB_CROP_HW}, got {pred.shape[:2]}")
     height, width = full_hw
     if height < KB_CROP_HW[0] or width < KB_CROP_HW[1]:
-        raise ValueError(f"full_hw must be at least {KB_CROP_HW}, got {full_hw}")
+        raise InputError(f"full_hw must be at least {KB_CROP_HW}, got {full_hw}")
     canvas = np.zeros((height, width) + pred.shape[2:], dtype=pred.dtype)
     top = height - KB_CROP_HW[0]
     left = (width - KB_CROP_HW[1]) // 2

@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.eval.metrics import MetricAverager, compute_depth_metrics
 from ed_jax.eval.protocols import DDAD, EvalProtocol, prepare_pair
 
@@ -64,12 +65,12 @@ class DdadEvaluator:
           This image's metrics, or None when it has no valid pixel (counted in ``skipped``).
         """
         if not isinstance(camera, str) or not camera:
-            raise ValueError(f"camera must be a non-empty string, got {camera!r}")
+            raise InputError(f"camera must be a non-empty string, got {camera!r}")
         gt = np.asarray(gt, np.float32)
         if valid_mask is not None:
             valid_mask = np.asarray(valid_mask, bool)
             if valid_mask.shape != gt.shape:
-                raise ValueError(f"valid_mask must have shape {gt.shape}, got {valid_mask.shape}")
+                raise InputError(f"valid_mask must have shape {gt.shape}, got {valid_mask.shape}")
             gt = np.where(valid_mask, gt, 0.0)
         pred, gt, valid = prepare_pair(self.protocol, pred, gt)
         if not valid.any():
@@ -110,7 +111,7 @@ def evaluate_ddad(
     evaluator = DdadEvaluator(protocol, metrics_fn or compute_depth_metrics)
     for item in items:
         if len(item) not in (3, 4):
-            raise ValueError(f"items must be (camera, pred, gt[, valid_mask]), got {len(item)}")
+            raise InputError(f"items must be (camera, pred, gt[, valid_mask]), got {len(item)}")
         camera, pred, gt, *mask = item
         evaluator.add(camera, pred, gt, valid_mask=mask[0] if mask else None)
     return evaluator.result()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.train.steps import rgb_to_unit, text_prior
 from ed_jax.train.train_state import merge_model
 
@@ -24,7 +25,7 @@ class Predictor:
 
     def __init__(self, graphdef, batch_size: int = 8):
         if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+            raise InputError(f"batch_size must be >= 1, got {batch_size}")
         self.batch_size = batch_size
 
         def image_depth(params, rest, image, embodied_depth, text_feature):

@@ -22,6 +22,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 #: Names in the order of published KITTI tables (lower is better, then higher).
 METRIC_NAMES: tuple[str, ...] = (
     "abs_rel",
@@ -56,15 +58,15 @@ def compute_depth_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     pred = np.asarray(pred, dtype=np.float64).reshape(-1)
     gt = np.asarray(gt, dtype=np.float64).reshape(-1)
     if pred.shape != gt.shape:
-        raise ValueError(
+        raise InputError(
             f"pred and gt must have the same number of samples, got {pred.shape} and {gt.shape}"
         )
     if pred.size == 0:
-        raise ValueError("gt has no valid samples (size 0); mask images without ground truth out")
+        raise InputError("gt has no valid samples (size 0); mask images without ground truth out")
     if not (np.all(np.isfinite(pred)) and np.all(pred > 0)):
-        raise ValueError(f"pred must be finite and > 0, got min {pred.min()} max {pred.max()}")
+        raise InputError(f"pred must be finite and > 0, got min {pred.min()} max {pred.max()}")
     if not (np.all(np.isfinite(gt)) and np.all(gt > 0)):
-        raise ValueError(f"gt must be finite and > 0, got min {gt.min()} max {gt.max()}")
+        raise InputError(f"gt must be finite and > 0, got min {gt.min()} max {gt.max()}")
 
     ratio = np.maximum(gt / pred, pred / gt)
     diff = gt - pred
@@ -101,7 +103,7 @@ class MetricAverager:
     def add(self, metrics: Mapping[str, float]) -> None:
         """Adds one image's metrics; every image must report the same names."""
         if self.count and set(metrics) != set(self._sums):
-            raise ValueError(f"metrics names changed: {sorted(metrics)} vs {sorted(self._sums)}")
+            raise InputError(f"metrics names changed: {sorted(metrics)} vs {sorted(self._sums)}")
         for name, value in metrics.items():
             self._sums[name] = self._sums.get(name, 0.0) + float(value)
         self.count += 1
@@ -113,5 +115,5 @@ class MetricAverager:
           ValueError: if no image was added.
         """
         if self.count == 0:
-            raise ValueError("no images were evaluated (count 0)")
+            raise InputError("no images were evaluated (count 0)")
         return {name: total / self.count for name, total in self._sums.items()}

@@ -22,6 +22,7 @@ import dataclasses
 import cv2
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.eval import crops
 from ed_jax.eval.metrics import MetricAverager, compute_depth_metrics
 
@@ -47,14 +48,14 @@ class EvalProtocol:
 
     def __post_init__(self):
         if not (0.0 <= self.min_depth < self.max_depth):
-            raise ValueError(
+            raise InputError(
                 f"need 0 <= min_depth < max_depth, got min_depth={self.min_depth} "
                 f"max_depth={self.max_depth}"
             )
         if self.crop not in crops.CROP_NAMES:
-            raise ValueError(f"crop must be one of {crops.CROP_NAMES}, got {self.crop!r}")
+            raise InputError(f"crop must be one of {crops.CROP_NAMES}, got {self.crop!r}")
         if self.garg_variant not in crops.GARG_VARIANTS:
-            raise ValueError(
+            raise InputError(
                 f"garg_variant must be one of {crops.GARG_VARIANTS}, got {self.garg_variant!r}"
             )
 
@@ -88,7 +89,7 @@ PROTOCOLS: dict[str, EvalProtocol] = {
 def get_protocol(name: str) -> EvalProtocol:
     """Protocol by name (see :data:`PROTOCOLS`)."""
     if name not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {name!r}")
+        raise InputError(f"protocol must be one of {sorted(PROTOCOLS)}, got {name!r}")
     return PROTOCOLS[name]
 
 
@@ -100,7 +101,7 @@ def resize_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
     """
     depth = np.asarray(depth, dtype=np.float32)
     if depth.ndim != 2:
-        raise ValueError(f"depth must be [H, W], got shape {depth.shape}")
+        raise InputError(f"depth must be [H, W], got shape {depth.shape}")
     if depth.shape == (height, width):
         return depth
     return cv2.resize(depth, (int(width), int(height)), interpolation=cv2.INTER_LINEAR)
@@ -123,7 +124,7 @@ def prepare_pair(
     pred = np.asarray(pred, dtype=np.float32)
     gt = np.asarray(gt, dtype=np.float32)
     if pred.ndim != 2 or gt.ndim != 2:
-        raise ValueError(f"pred and gt must be [H, W], got {pred.shape} and {gt.shape}")
+        raise InputError(f"pred and gt must be [H, W], got {pred.shape} and {gt.shape}")
     use_kb = protocol.crop != "none" and protocol.garg_variant == "kb"
     if use_kb and gt.shape != crops.KB_CROP_HW:
         # The prediction either covers the KB crop already or the whole frame.
@@ -172,7 +173,7 @@ def evaluate_batch(
     """
     averager = averager if averager is not None else MetricAverager()
     if len(preds) != len(gts):
-        raise ValueError(
+        raise InputError(
             f"preds and gts must have the same length, got {len(preds)} and {len(gts)}"
         )
     for pred, gt in zip(preds, gts, strict=True):

@@ -24,6 +24,7 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.ground_plane import plane_from_extrinsics, plane_from_height_pitch_roll
 from ed_jax.geometry.intrinsics import make_intrinsics
 
@@ -83,22 +84,22 @@ def read_camera_file(path) -> CameraSpec:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"camera file not found: {path}") from None
+        raise InputError(f"camera file not found: {path}") from None
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+        raise InputError(f"{path}: not valid JSON ({e})") from None
     return camera_from_dict(data, source=str(path))
 
 
 def camera_from_dict(data: dict, source: str = "camera") -> CameraSpec:
     """Validates a camera dictionary; errors name the source, the key and the value."""
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
+        raise InputError(f"{source}: expected a JSON object, got {type(data).__name__}")
     unknown = set(data) - set(_REQUIRED) - set(_OPTIONAL)
     if unknown:
-        raise ValueError(f"{source}: unknown keys {sorted(unknown)}")
+        raise InputError(f"{source}: unknown keys {sorted(unknown)}")
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
-        raise ValueError(f"{source}: missing keys {missing}")
+        raise InputError(f"{source}: missing keys {missing}")
 
     def number(key, positive=False):
         value = data[key]
@@ -107,14 +108,14 @@ def camera_from_dict(data: dict, source: str = "camera") -> CameraSpec:
             or not isinstance(value, (int, float))
             or not math.isfinite(value)
         ):
-            raise ValueError(f"{source}: {key} must be a finite number, got {value!r}")
+            raise InputError(f"{source}: {key} must be a finite number, got {value!r}")
         if positive and value <= 0:
-            raise ValueError(f"{source}: {key} must be > 0, got {value!r}")
+            raise InputError(f"{source}: {key} must be > 0, got {value!r}")
         return float(value)
 
     for key in ("image_height", "image_width"):
         if not isinstance(data[key], int) or isinstance(data[key], bool) or data[key] <= 0:
-            raise ValueError(f"{source}: {key} must be a positive integer, got {data[key]!r}")
+            raise InputError(f"{source}: {key} must be a positive integer, got {data[key]!r}")
     fields = dict(
         image_height=data["image_height"],
         image_width=data["image_width"],
@@ -130,20 +131,20 @@ def camera_from_dict(data: dict, source: str = "camera") -> CameraSpec:
     if "extrinsics" in data:
         ext = data["extrinsics"]
         if not isinstance(ext, dict) or not {"rotation", "translation"} <= set(ext):
-            raise ValueError(f"{source}: extrinsics must hold 'rotation' and 'translation'")
+            raise InputError(f"{source}: extrinsics must hold 'rotation' and 'translation'")
         bad = set(ext) - set(_EXTRINSIC_KEYS)
         if bad:
-            raise ValueError(f"{source}: unknown extrinsics keys {sorted(bad)}")
+            raise InputError(f"{source}: unknown extrinsics keys {sorted(bad)}")
         R = np.asarray(ext["rotation"], np.float64)
         T = np.asarray(ext["translation"], np.float64)
         if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-            raise ValueError(
+            raise InputError(
                 f"{source}: extrinsics.rotation must be a finite 3x3, got {R.tolist()}"
             )
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-4):
-            raise ValueError(f"{source}: extrinsics.rotation is not a rotation: {R.tolist()}")
+            raise InputError(f"{source}: extrinsics.rotation is not a rotation: {R.tolist()}")
         if T.shape != (3,) or not np.all(np.isfinite(T)):
-            raise ValueError(
+            raise InputError(
                 f"{source}: extrinsics.translation must be 3 numbers, got {T.tolist()}"
             )
         fields["rotation"] = tuple(map(tuple, R.tolist()))
@@ -151,9 +152,9 @@ def camera_from_dict(data: dict, source: str = "camera") -> CameraSpec:
         fields["world_normal"] = tuple(ext.get("world_normal", (0.0, 1.0, 0.0)))
         fields["world_offset"] = float(ext.get("world_offset", 0.0))
     elif "height" not in data:
-        raise ValueError(f"{source}: give the mounting 'height' (metres) or 'extrinsics'")
+        raise InputError(f"{source}: give the mounting 'height' (metres) or 'extrinsics'")
     if "height" in data:
         fields["height"] = number("height")
         if fields["height"] <= 0:
-            raise ValueError(f"camera height must be > 0, got {data['height']!r} ({source})")
+            raise InputError(f"camera height must be > 0, got {data['height']!r} ({source})")
     return CameraSpec(**fields)

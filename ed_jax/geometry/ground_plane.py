@@ -17,6 +17,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.validation import (
     as_float,
     check_finite,
@@ -65,7 +66,7 @@ def validate_plane(normal, offset) -> tuple[jnp.ndarray, jnp.ndarray]:
     if is_concrete(normal):
         norms = np.linalg.norm(np.asarray(normal, np.float64), axis=-1)
         if np.any(norms < 1e-9):
-            raise ValueError(f"plane normal must be non-zero, got {np.asarray(normal).tolist()}")
+            raise InputError(f"plane normal must be non-zero, got {np.asarray(normal).tolist()}")
     normal = as_float(normal)
     scale = jnp.linalg.norm(normal, axis=-1)
     return normal / scale[..., None], as_float(offset) / scale
@@ -98,7 +99,7 @@ def plane_from_camera_to_road(camera_to_road) -> tuple[jnp.ndarray, jnp.ndarray]
     """
     T = as_float(camera_to_road)
     if T.shape not in ((3, 4), (4, 4)):
-        raise ValueError(f"camera_to_road must have shape [3, 4] or [4, 4], got {T.shape}")
+        raise InputError(f"camera_to_road must have shape [3, 4] or [4, 4], got {T.shape}")
     check_finite("camera_to_road", T)
     normal, offset = T[1, :3], -T[1, 3]
     return _orient(*validate_plane(normal, offset))
@@ -134,7 +135,7 @@ def plane_from_extrinsics(
     n_c = R @ n_w
     normal, offset = _orient(*validate_plane(n_c, h_w + jnp.dot(n_c, T)))
     if is_concrete(offset) and float(offset) <= 0:
-        raise ValueError(f"camera height must be > 0, got {float(offset)} (camera on the plane)")
+        raise InputError(f"camera height must be > 0, got {float(offset)} (camera on the plane)")
     return normal, offset
 
 

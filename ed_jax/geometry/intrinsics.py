@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.validation import as_float, check_image_size, check_intrinsics, check_positive
 
 #: KITTI benchmark (KB) crop used by BTS/AdaBins/NeWCRFs/WorDepth: 352 × 1216.
@@ -91,7 +92,7 @@ def kb_crop_offsets(height: int, width: int) -> tuple[int, int]:
     """(top, left) of the KITTI benchmark crop: the bottom 352 rows, the centred 1216 columns."""
     check_image_size(height, width)
     if height < KB_CROP_HEIGHT or width < KB_CROP_WIDTH:
-        raise ValueError(
+        raise InputError(
             f"image size must be at least {KB_CROP_HEIGHT}x{KB_CROP_WIDTH} for the KB crop, "
             f"got {height}x{width}"
         )

@@ -13,6 +13,8 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 @dataclasses.dataclass(frozen=True)
 class KittiCalibration:
@@ -65,30 +67,32 @@ def read_calibration_file(path) -> dict[str, np.ndarray]:
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ValueError(f"calibration file not found: {path}")
+        raise InputError(f"calibration file not found: {path}")
     entries: dict[str, np.ndarray] = {}
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         if not line.strip():
             continue
         key, sep, rest = line.partition(":")
         if not sep or not key.strip():
-            raise ValueError(f"{path}:{number}: expected 'key: values', got {line!r}")
+            raise InputError(f"{path}:{number}: expected 'key: values', got {line!r}")
         key = key.strip()
         if key == "calib_time":
             continue
         try:
             entries[key] = np.array([float(v) for v in rest.split()], np.float64)
         except ValueError:
-            raise ValueError(f"{path}:{number}: non-numeric value in {line!r}") from None
+            raise InputError(f"{path}:{number}: non-numeric value in {line!r}") from None
     return entries
 
 
 def _take(entries: dict, path, key: str, size: int) -> np.ndarray:
     if key not in entries:
-        raise ValueError(f"{path}: missing key {key!r} (found {sorted(entries)})")
+        raise InputError(f"{path}: missing key {key!r} (found {sorted(entries)})")
     value = entries[key]
     if value.size != size:
-        raise ValueError(f"{path}: {key} must have {size} numbers, got {value.size}")
+        raise InputError(f"{path}: {key} must have {size} numbers, got {value.size}")
+    if not np.all(np.isfinite(value)):
+        raise InputError(f"{path}: {key} has non-finite values: {value.tolist()}")
     return value
 
 

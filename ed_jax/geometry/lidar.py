@@ -6,6 +6,7 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.rays import scatter_nearest
 from ed_jax.geometry.validation import check_finite, check_image_size, check_positive
 
@@ -15,7 +16,7 @@ def read_velodyne_bin(path) -> np.ndarray:
     path = pathlib.Path(path)
     data = np.fromfile(path, dtype=np.float32)
     if data.size % 4:
-        raise ValueError(f"velodyne file {path} has {data.size} floats, not a multiple of 4")
+        raise InputError(f"velodyne file {path} has {data.size} floats, not a multiple of 4")
     return data.reshape(-1, 4)
 
 
@@ -48,11 +49,11 @@ def project_velodyne(
     check_positive("min_depth", min_depth)
     M = np.asarray(velo_to_image, np.float64)
     if M.shape != (3, 4):
-        raise ValueError(f"velo_to_image must have shape [3, 4], got {M.shape}")
+        raise InputError(f"velo_to_image must have shape [3, 4], got {M.shape}")
     check_finite("velo_to_image", M)
     pts = np.asarray(points_velo, np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:
-        raise ValueError(f"points_velo must have shape [N, >=3], got {pts.shape}")
+        raise InputError(f"points_velo must have shape [N, >=3], got {pts.shape}")
     p = pts[:, :3] @ M[:, :3].T + M[:, 3]
     z = p[:, 2]
     keep = z > min_depth

@@ -12,6 +12,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.ground_plane import _orient
 from ed_jax.geometry.validation import as_float, check_positive, check_shape, is_concrete
 
@@ -29,9 +30,9 @@ def fit_plane_least_squares(points, weights=None) -> tuple[jnp.ndarray, jnp.ndar
     check_shape("points", points, (3,))
     points = as_float(points)
     if points.ndim != 2:
-        raise ValueError(f"points must have shape [N, 3], got {points.shape}")
+        raise InputError(f"points must have shape [N, 3], got {points.shape}")
     if is_concrete(points) and points.shape[0] < 3:
-        raise ValueError(f"points must hold at least 3 points, got {points.shape[0]}")
+        raise InputError(f"points must hold at least 3 points, got {points.shape[0]}")
     w = jnp.ones(points.shape[0], jnp.float32) if weights is None else jnp.asarray(weights)
     w = w.astype(jnp.float32)
     total = jnp.maximum(jnp.sum(w), 1e-12)
@@ -70,15 +71,15 @@ def fit_plane_ransac(
     check_shape("points", points, (3,))
     check_positive("threshold", threshold)
     if not isinstance(iterations, int) or iterations < 1:
-        raise ValueError(f"iterations must be a positive int, got {iterations!r}")
+        raise InputError(f"iterations must be a positive int, got {iterations!r}")
     points = as_float(points)
     n = points.shape[0]
     if n < 3:
-        raise ValueError(f"points must hold at least 3 points, got {n}")
+        raise InputError(f"points must hold at least 3 points, got {n}")
     key = jax.random.key(key_or_seed) if isinstance(key_or_seed, int) else key_or_seed
     valid = jnp.ones(n, bool) if valid is None else jnp.asarray(valid, bool)
     if is_concrete(valid) and int(jnp.sum(valid)) < 3:
-        raise ValueError(f"valid must mark at least 3 points, got {int(jnp.sum(valid))}")
+        raise InputError(f"valid must mark at least 3 points, got {int(jnp.sum(valid))}")
     if is_concrete(points) and is_concrete(valid):
         # Eager callers with varying N (a LiDAR scan per frame) would recompile every
         # time: pad to the next power of two with invalid points instead.

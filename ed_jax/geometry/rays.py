@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.geometry.intrinsics import invert_intrinsics
 from ed_jax.geometry.validation import as_float, check_image_size, check_intrinsics, check_shape
 
@@ -85,7 +86,7 @@ def depth_to_points(K, depth) -> jnp.ndarray:
     """Point cloud of a depth map: [H, W] metres → [H, W, 3] (zeros where depth = 0)."""
     depth = as_float(depth)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape [H, W], got {depth.shape}")
+        raise InputError(f"depth must have shape [H, W], got {depth.shape}")
     return pixel_rays(K, depth.shape[0], depth.shape[1]) * depth[..., None]
 
 

@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 def is_concrete(x) -> bool:
     """True when `x` holds actual values (not a JAX tracer)."""
@@ -22,7 +24,7 @@ def check_shape(name: str, x, trailing: tuple[int, ...]) -> None:
     shape = tuple(np.shape(x))
     if len(shape) < len(trailing) or shape[len(shape) - len(trailing) :] != trailing:
         want = "[..., " + ", ".join(map(str, trailing)) + "]"
-        raise ValueError(f"{name} must have shape {want}, got {shape}")
+        raise InputError(f"{name} must have shape {want}, got {shape}")
 
 
 def check_finite(name: str, x) -> None:
@@ -30,7 +32,7 @@ def check_finite(name: str, x) -> None:
     if is_concrete(x):
         a = np.asarray(x)
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} must be finite, got {a.tolist()}")
+            raise InputError(f"{name} must be finite, got {a.tolist()}")
 
 
 def check_positive(name: str, x) -> None:
@@ -39,7 +41,7 @@ def check_positive(name: str, x) -> None:
         a = np.asarray(x)
         if not (np.all(np.isfinite(a)) and np.all(a > 0)):
             value = a.item() if a.size == 1 else a.tolist()
-            raise ValueError(f"{name} must be > 0, got {value}")
+            raise InputError(f"{name} must be > 0, got {value}")
 
 
 def check_intrinsics(K) -> None:
@@ -51,18 +53,18 @@ def check_intrinsics(K) -> None:
     check_finite("K", a)
     fx, fy = a[..., 0, 0], a[..., 1, 1]
     if np.any(fx <= 0):
-        raise ValueError(f"focal length fx (K[0, 0]) must be > 0, got {fx.tolist()}")
+        raise InputError(f"focal length fx (K[0, 0]) must be > 0, got {fx.tolist()}")
     if np.any(fy <= 0):
-        raise ValueError(f"focal length fy (K[1, 1]) must be > 0, got {fy.tolist()}")
+        raise InputError(f"focal length fy (K[1, 1]) must be > 0, got {fy.tolist()}")
     if not np.allclose(a[..., 2, :], [0.0, 0.0, 1.0]):
-        raise ValueError(f"K's last row must be [0, 0, 1], got {a[..., 2, :].tolist()}")
+        raise InputError(f"K's last row must be [0, 0, 1], got {a[..., 2, :].tolist()}")
 
 
 def check_image_size(height, width) -> None:
     """Image sizes are static Python ints > 0."""
     for name, v in (("height", height), ("width", width)):
         if not isinstance(v, (int, np.integer)) or v <= 0:
-            raise ValueError(f"{name} must be a positive int, got {v!r}")
+            raise InputError(f"{name} must be a positive int, got {v!r}")
 
 
 def as_float(x) -> jax.Array:

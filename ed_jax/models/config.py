@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from ed_jax.errors import InputError
+
 #: Encoder levels are at scales 1, 1/2, 1/4, 1/8, 1/16 of the input: four 2× downsamplings.
 NUM_LEVELS = 5
 #: Total downsampling factor between the input image and the latent grid.
@@ -126,7 +128,7 @@ class ModelConfig:
         if not self.text_hidden_dims or any(
             not isinstance(w, int) or w <= 0 for w in self.text_hidden_dims
         ):
-            raise ValueError(
+            raise InputError(
                 f"text_hidden_dims must be positive ints, got {self.text_hidden_dims!r}"
             )
         if self.depth_encoder_widths is not None:
@@ -137,26 +139,26 @@ class ModelConfig:
                 continue
             for level, (width, heads) in enumerate(zip(widths, self.encoder_heads, strict=True)):
                 if width % heads:
-                    raise ValueError(f"encoder_heads[{level}]={heads} must divide {name} {width}")
+                    raise InputError(f"encoder_heads[{level}]={heads} must divide {name} {width}")
                 if level > 0 and width % 4:
-                    raise ValueError(f"{name}[{level}]={width} must be divisible by 4")
+                    raise InputError(f"{name}[{level}]={width} must be divisible by 4")
         for level, (width, heads) in enumerate(
             zip(self.decoder_widths, self.decoder_heads, strict=True)
         ):
             if width % heads:
-                raise ValueError(f"decoder_heads[{level}]={heads} must divide width {width}")
+                raise InputError(f"decoder_heads[{level}]={heads} must divide width {width}")
         if self.sampler_width % self.sampler_heads:
-            raise ValueError(
+            raise InputError(
                 f"sampler_heads={self.sampler_heads} must divide sampler_width {self.sampler_width}"
             )
         if self.fusion_dim % self.fusion_heads:
-            raise ValueError(
+            raise InputError(
                 f"fusion_heads={self.fusion_heads} must divide fusion_dim {self.fusion_dim}"
             )
         if not self.ffn_expansion > 0:
-            raise ValueError(f"ffn_expansion must be > 0, got {self.ffn_expansion!r}")
+            raise InputError(f"ffn_expansion must be > 0, got {self.ffn_expansion!r}")
         if not 0 < self.min_depth < self.initial_depth < self.max_depth:
-            raise ValueError(
+            raise InputError(
                 "need 0 < min_depth < initial_depth < max_depth, got "
                 f"min_depth={self.min_depth!r}, initial_depth={self.initial_depth!r}, "
                 f"max_depth={self.max_depth!r}"
@@ -164,7 +166,7 @@ class ModelConfig:
         if not isinstance(self.rgb_skip_scales, tuple | list) or not set(
             self.rgb_skip_scales
         ) <= set(SKIP_SCALES):
-            raise ValueError(
+            raise InputError(
                 f"rgb_skip_scales must be a subset of {SKIP_SCALES}, got {self.rgb_skip_scales!r}"
             )
         # One spelling per set of scales (coarsest first, no repeats), so equal settings give
@@ -172,11 +174,11 @@ class ModelConfig:
         scales = tuple(sorted(set(self.rgb_skip_scales), reverse=True))
         object.__setattr__(self, "rgb_skip_scales", scales)
         if self.text_branch_prior and not self.embodied_prior:
-            raise ValueError("text_branch_prior=True needs embodied_prior=True")
+            raise InputError("text_branch_prior=True needs embodied_prior=True")
         if self.prior_gate and not self.embodied_prior:
-            raise ValueError("prior_gate=True needs embodied_prior=True")
+            raise InputError("prior_gate=True needs embodied_prior=True")
         if self.use_eff and not self.use_esd:
-            raise ValueError("use_eff=True needs use_esd=True: fusion needs the depth modality")
+            raise InputError("use_eff=True needs use_esd=True: fusion needs the depth modality")
 
     @property
     def uses_text(self) -> bool:
@@ -228,7 +230,7 @@ def ablation_switches(row: int) -> dict[str, bool]:
     for switches, r in _TABLE6_ROWS.items():
         if r == row:
             return dict(zip(("use_esd", "use_eff", "use_td", "use_dd"), switches, strict=True))
-    raise ValueError(f"row must be one of 1..5 (paper Table 6), got {row!r}")
+    raise InputError(f"row must be one of 1..5 (paper Table 6), got {row!r}")
 
 
 def latent_grid_size(image_size: tuple[int, int]) -> tuple[int, int]:
@@ -244,7 +246,7 @@ def _check_image_size(image_size) -> None:
         and all(isinstance(s, int) and s > 0 and s % LATENT_STRIDE == 0 for s in image_size)
     )
     if not ok:
-        raise ValueError(
+        raise InputError(
             f"image_size must be (H, W) positive ints divisible by {LATENT_STRIDE} (the latent "
             f"grid is H/16 x W/16; crop or pad the image, e.g. KITTI's 352x1216 KB crop), "
             f"got {image_size!r}"
@@ -253,7 +255,7 @@ def _check_image_size(image_size) -> None:
 
 def _check_positive_int(name: str, value) -> None:
     if not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
+        raise InputError(f"{name} must be a positive int, got {value!r}")
 
 
 def _check_levels(name: str, values, minimum: int = 1) -> None:
@@ -262,7 +264,7 @@ def _check_levels(name: str, values, minimum: int = 1) -> None:
         or len(values) != NUM_LEVELS
         or any(not isinstance(v, int) or v < minimum for v in values)
     ):
-        raise ValueError(f"{name} must be {NUM_LEVELS} ints >= {minimum}, got {values!r}")
+        raise InputError(f"{name} must be {NUM_LEVELS} ints >= {minimum}, got {values!r}")
 
 
 _PRESETS = {
@@ -332,5 +334,5 @@ def model_config(name: str, **overrides) -> ModelConfig:
         ``model_config("small", **ablation_switches(3))`` is Table 6 row 3 at CPU size.
     """
     if name not in _PRESETS:
-        raise ValueError(f"name must be one of {sorted(_PRESETS)}, got {name!r}")
+        raise InputError(f"name must be one of {sorted(_PRESETS)}, got {name!r}")
     return ModelConfig(**{**_PRESETS[name], **overrides})

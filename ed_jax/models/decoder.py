@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.models.restormer import RestormerStage, Upsample
 
 
@@ -70,7 +71,7 @@ class DepthDecoder(nnx.Module):
         rngs: nnx.Rngs,
     ):
         if prior_gate and not embodied_prior:
-            raise ValueError("prior_gate=True needs embodied_prior=True")
+            raise InputError("prior_gate=True needs embodied_prior=True")
         self.latent_dim = latent_dim
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
@@ -88,7 +89,7 @@ class DepthDecoder(nnx.Module):
         )
         if skip_channels is not None:
             if len(skip_channels) != len(widths) - 1:
-                raise ValueError(
+                raise InputError(
                     f"skip_channels needs {len(widths) - 1} entries (1/8 … 1), got {skip_channels}"
                 )
             self.skip_projections = nnx.List(
@@ -157,21 +158,21 @@ class DepthDecoder(nnx.Module):
              aux {"depth_logits": [B, 16h, 16w]}).
         """
         if z.ndim != 4 or z.shape[-1] != self.latent_dim:
-            raise ValueError(f"z must be [B, h, w, {self.latent_dim}], got shape {z.shape}")
+            raise InputError(f"z must be [B, h, w, {self.latent_dim}], got shape {z.shape}")
         if skips is not None:
             if self.skip_projections is None:
-                raise ValueError("skips given but the decoder was built without skip connections")
+                raise InputError("skips given but the decoder was built without skip connections")
             if len(skips) != len(self.skip_projections):
-                raise ValueError(
+                raise InputError(
                     f"skips must hold {len(self.skip_projections)} maps, got {len(skips)}"
                 )
         if prior_depth is not None:
             if self.prior_gain is None:
-                raise ValueError("prior_depth given but the decoder has no embodied prior")
+                raise InputError("prior_depth given but the decoder has no embodied prior")
             stride = 2 ** (len(self.stages) - 1)
             expected = (z.shape[0], z.shape[1] * stride, z.shape[2] * stride)
             if prior_depth.shape != expected:
-                raise ValueError(f"prior_depth must be {expected}, got shape {prior_depth.shape}")
+                raise InputError(f"prior_depth must be {expected}, got shape {prior_depth.shape}")
         x = self.stages[0](self.latent_projection(z))
         for level in range(1, len(self.stages)):
             x = self.upsamples[level - 1](x)

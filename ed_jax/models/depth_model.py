@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.models.config import LATENT_STRIDE, SKIP_SCALES, ModelConfig
 from ed_jax.models.decoder import DepthDecoder
 from ed_jax.models.encoders import (
@@ -75,11 +76,11 @@ def parameter_group(path) -> str:
         try:
             head = tuple(path)[0]
         except (TypeError, IndexError):
-            raise ValueError(f"path must be a non-empty state path, got {path!r}") from None
+            raise InputError(f"path must be a non-empty state path, got {path!r}") from None
         # jax key-path entries (DictKey, GetAttrKey) wrap the name.
         first = getattr(head, "key", getattr(head, "name", head))
     if first not in PARAMETER_GROUPS:
-        raise ValueError(f"path must start with one of {sorted(PARAMETER_GROUPS)}, got {path!r}")
+        raise InputError(f"path must start with one of {sorted(PARAMETER_GROUPS)}, got {path!r}")
     return PARAMETER_GROUPS[first]
 
 
@@ -96,7 +97,7 @@ class DepthModel(nnx.Module):
 
     def __init__(self, config: ModelConfig, *, rngs: nnx.Rngs):
         if not isinstance(config, ModelConfig):
-            raise ValueError(f"config must be a ModelConfig, got {type(config).__name__}")
+            raise InputError(f"config must be a ModelConfig, got {type(config).__name__}")
         self.config = config
         c = config
         self.text_vae = (
@@ -167,7 +168,7 @@ class DepthModel(nnx.Module):
     def encode_text(self, text_feature: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Text feature [B, F] → (mu [B, d], sigma [B, d], log_var [B, d])."""
         if self.text_vae is None:
-            raise ValueError(
+            raise InputError(
                 "this model has no text VAE (use_td=False and use_dd=False, Table 6 rows 1-3)"
             )
         return self.text_vae(text_feature)
@@ -196,7 +197,7 @@ class DepthModel(nnx.Module):
             expected = (text_feature.shape[0], *self.config.image_size)
             if embodied_depth is None or embodied_depth.shape != expected:
                 shape = None if embodied_depth is None else embodied_depth.shape
-                raise ValueError(
+                raise InputError(
                     f"embodied_depth must be {list(expected)} (text_branch_prior), got {shape}"
                 )
             prior = jnp.asarray(embodied_depth, jnp.float32)
@@ -214,10 +215,10 @@ class DepthModel(nnx.Module):
         """Encoders, fusion and sampler: returns (eps~, z~, decoder skips, aux)."""
         c = self.config
         if rgb.ndim != 4 or rgb.shape[-1] != 3:
-            raise ValueError(f"rgb must be [B, H, W, 3] in [0, 1], got shape {rgb.shape}")
+            raise InputError(f"rgb must be [B, H, W, 3] in [0, 1], got shape {rgb.shape}")
         b, height, width, _ = rgb.shape
         if height % LATENT_STRIDE or width % LATENT_STRIDE:
-            raise ValueError(
+            raise InputError(
                 f"rgb height and width must be divisible by {LATENT_STRIDE}, got {(height, width)}"
                 " (crop or pad the image first)"
             )
@@ -226,9 +227,9 @@ class DepthModel(nnx.Module):
             embodied_depth is None or embodied_depth.shape != (b, height, width)
         ):
             shape = None if embodied_depth is None else embodied_depth.shape
-            raise ValueError(f"embodied_depth must be [{b}, {height}, {width}], got {shape}")
+            raise InputError(f"embodied_depth must be [{b}, {height}, {width}], got {shape}")
         if c.uses_text and (mu is None or sigma is None):
-            raise ValueError("mu and sigma [B, d] are required when the model uses text")
+            raise InputError("mu and sigma [B, d] are required when the model uses text")
         rgb_features = self.rgb_encoder(normalize_rgb(rgb))
         depth_features = None
         if self.depth_encoder is not None:
@@ -306,7 +307,7 @@ class DepthModel(nnx.Module):
         mu = sigma = None
         if self.config.uses_text:
             if text_feature is None:
-                raise ValueError("text_feature [B, F] is required when the model uses text")
+                raise InputError("text_feature [B, F] is required when the model uses text")
             mu, sigma, _ = self.encode_text(text_feature)
         return self.image_branch(rgb, embodied_depth, mu, sigma)[0]
 
@@ -342,18 +343,18 @@ class DepthModel(nnx.Module):
             DepthSamples(samples [K, B, H, W], mean [B, H, W], std [B, H, W]) in metres.
         """
         if not isinstance(num_samples, int) or num_samples < 1:
-            raise ValueError(f"num_samples must be an int >= 1, got {num_samples!r}")
+            raise InputError(f"num_samples must be an int >= 1, got {num_samples!r}")
         if not temperature >= 0:
-            raise ValueError(f"temperature must be >= 0, got {temperature!r}")
+            raise InputError(f"temperature must be >= 0, got {temperature!r}")
         mu = sigma = None
         if self.config.uses_text:
             if text_feature is None:
-                raise ValueError("text_feature [B, F] is required when the model uses text")
+                raise InputError("text_feature [B, F] is required when the model uses text")
             mu, sigma, _ = self.encode_text(text_feature)
         skips = None
         if rgb is None:
             if mu is None:
-                raise ValueError("rgb is required: a model without text has no text prior")
+                raise InputError("rgb is required: a model without text has no text prior")
             h, w = self.config.latent_grid
             noise = jax.random.normal(key, (num_samples, mu.shape[0], h, w, mu.shape[-1]))
             z = mu[None, :, None, None, :] + noise * sigma[None, :, None, None, :]
@@ -376,7 +377,7 @@ class DepthModel(nnx.Module):
             rgb is not None or self.config.text_branch_has_prior
         ):
             if embodied_depth is None:
-                raise ValueError("embodied_depth [B, H, W] is required: the decoder starts from it")
+                raise InputError("embodied_depth [B, H, W] is required: the decoder starts from it")
             prior = jnp.broadcast_to(embodied_depth[None], (k, *embodied_depth.shape))
             prior = prior.reshape(k * b, *embodied_depth.shape[1:])  # [K·B, H, W]
         depth, _ = self.decoder(z, skips, prior)

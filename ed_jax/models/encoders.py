@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.models.restormer import Downsample, RestormerStage
 
 
@@ -94,7 +95,7 @@ class RestormerEncoder(nnx.Module):
             5 feature maps, level l of shape [B, H/2^l, W/2^l, widths[l]].
         """
         if x.ndim != 4 or x.shape[-1] != self.in_channels:
-            raise ValueError(f"x must be [B, H, W, {self.in_channels}], got shape {x.shape}")
+            raise InputError(f"x must be [B, H, W, {self.in_channels}], got shape {x.shape}")
         features = []
         x = self.patch_embed(x)
         for level, stage in enumerate(self.stages):

@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
+
 
 class CrossModalityFusion(nnx.Module):
     """Exchanged-query cross-attention between RGB and embodied-depth features.
@@ -51,7 +53,7 @@ class CrossModalityFusion(nnx.Module):
         rngs: nnx.Rngs,
     ):
         if dim % heads:
-            raise ValueError(f"heads={heads} must divide dim={dim}")
+            raise InputError(f"heads={heads} must divide dim={dim}")
         self.dim = dim
         self.heads = heads
         self.residual = bool(residual)
@@ -77,9 +79,9 @@ class CrossModalityFusion(nnx.Module):
             F_f^r), each [B, heads, h·w, h·w], rows summing to 1.
         """
         if depth_features is None:
-            raise ValueError("depth_features must be given to cross-modality fusion, got None")
+            raise InputError("depth_features must be given to cross-modality fusion, got None")
         if rgb_features.shape[:3] != depth_features.shape[:3]:
-            raise ValueError(
+            raise InputError(
                 f"rgb_features {rgb_features.shape} and depth_features {depth_features.shape} "
                 "must share [B, h, w]"
             )
@@ -129,10 +131,10 @@ class ConcatFusion(nnx.Module):
         """[B, h, w, C_r] (+ [B, h, w, C_d]) → ([B, h, w, C_r + C_d], {})."""
         if depth_features is None:
             if self.depth_channels:
-                raise ValueError("depth_features must be given (use_esd=True), got None")
+                raise InputError("depth_features must be given (use_esd=True), got None")
             return rgb_features, {}
         if rgb_features.shape[:3] != depth_features.shape[:3]:
-            raise ValueError(
+            raise InputError(
                 f"rgb_features {rgb_features.shape} and depth_features {depth_features.shape} "
                 "must share [B, h, w]"
             )

@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
+
 
 def pixel_unshuffle(x: jax.Array, factor: int) -> jax.Array:
     """Space-to-depth with PyTorch's channel order.
@@ -35,7 +37,7 @@ def pixel_unshuffle(x: jax.Array, factor: int) -> jax.Array:
     """
     b, h, w, c = x.shape
     if h % factor or w % factor:
-        raise ValueError(f"x spatial size {(h, w)} must be divisible by factor {factor}")
+        raise InputError(f"x spatial size {(h, w)} must be divisible by factor {factor}")
     x = x.reshape(b, h // factor, factor, w // factor, factor, c)  # [B, h, i, w, j, C]
     x = x.transpose(0, 1, 3, 5, 2, 4)  # [B, h, w, C, i, j]
     return x.reshape(b, h // factor, w // factor, c * factor * factor)
@@ -54,7 +56,7 @@ def pixel_shuffle(x: jax.Array, factor: int) -> jax.Array:
     b, h, w, cr2 = x.shape
     c = cr2 // (factor * factor)
     if c * factor * factor != cr2:
-        raise ValueError(f"x channels {cr2} must be divisible by factor² = {factor * factor}")
+        raise InputError(f"x channels {cr2} must be divisible by factor² = {factor * factor}")
     x = x.reshape(b, h, w, c, factor, factor)  # [B, H, W, C, i, j]
     x = x.transpose(0, 1, 4, 2, 5, 3)  # [B, H, i, W, j, C]
     return x.reshape(b, h * factor, w * factor, c)
@@ -95,7 +97,7 @@ class ChannelAttention(nnx.Module):
 
     def __init__(self, channels: int, heads: int, *, rngs: nnx.Rngs):
         if channels % heads:
-            raise ValueError(f"heads={heads} must divide channels={channels}")
+            raise InputError(f"heads={heads} must divide channels={channels}")
         self.heads = heads
         # Restormer starts the per-head temperature at 1 and learns it.
         self.temperature = nnx.Param(jnp.ones((heads, 1, 1), jnp.float32))
@@ -180,7 +182,7 @@ class Downsample(nnx.Module):
 
     def __init__(self, in_channels: int, out_channels: int, *, rngs: nnx.Rngs):
         if out_channels % 4:
-            raise ValueError(f"out_channels={out_channels} must be divisible by 4")
+            raise InputError(f"out_channels={out_channels} must be divisible by 4")
         self.conv = _conv(in_channels, out_channels // 4, 3, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:

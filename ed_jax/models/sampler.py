@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.models.restormer import RestormerStage
 
 
@@ -63,7 +64,7 @@ class ConditionalSampler(nnx.Module):
             eps~ [B, h, w, d].
         """
         if features.ndim != 4 or features.shape[-1] != self.in_channels:
-            raise ValueError(
+            raise InputError(
                 f"features must be [B, h, w, {self.in_channels}], got shape {features.shape}"
             )
         if self.conditioned:
@@ -71,7 +72,7 @@ class ConditionalSampler(nnx.Module):
             for name, value in (("mu", mu), ("sigma", sigma)):
                 if value is None or value.shape != (b, self.latent_dim):
                     shape = None if value is None else value.shape
-                    raise ValueError(f"{name} must be [{b}, {self.latent_dim}], got {shape}")
+                    raise InputError(f"{name} must be [{b}, {self.latent_dim}], got {shape}")
             cond = jnp.concatenate([mu, sigma], axis=-1)[:, None, None, :]  # [B, 1, 1, 2d]
             cond = jnp.broadcast_to(cond, (b, h, w, 2 * self.latent_dim))  # [B, h, w, 2d]
             features = jnp.concatenate([features, cond], axis=-1)

@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
+
 
 class MLP(nnx.Module):
     """Linear layers with LeakyReLU (slope 0.01, PyTorch's default) between them, none after."""
@@ -58,7 +60,7 @@ class TextVAE(nnx.Module):
             (mu [B, d], sigma [B, d] > 0, log_var [B, d]).
         """
         if text_feature.ndim != 2 or text_feature.shape[-1] != self.text_feature_dim:
-            raise ValueError(
+            raise InputError(
                 f"text_feature must be [B, {self.text_feature_dim}], got shape {text_feature.shape}"
             )
         text_feature = jnp.asarray(text_feature, jnp.float32)

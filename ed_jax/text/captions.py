@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.text.cityscapes_classes import OBJECT_CLASSES, caption_word
 from ed_jax.text.objects import segment_objects
 
@@ -111,9 +112,9 @@ class SceneCaptioner:
         max_stuff_phrases: int = 2,
     ):
         if not 0.0 <= min_stuff_fraction < 1.0:
-            raise ValueError(f"min_stuff_fraction must be in [0, 1), got {min_stuff_fraction!r}")
+            raise InputError(f"min_stuff_fraction must be in [0, 1), got {min_stuff_fraction!r}")
         if max_object_phrases < 0 or max_stuff_phrases < 0:
-            raise ValueError(
+            raise InputError(
                 f"max_object_phrases and max_stuff_phrases must be >= 0, got "
                 f"{max_object_phrases!r} and {max_stuff_phrases!r}"
             )
@@ -185,7 +186,7 @@ class SceneCaptioner:
         """
         labels = np.asarray(labels)
         if labels.ndim != 2:
-            raise ValueError(f"labels must be one [H, W] map, got shape {labels.shape}")
+            raise InputError(f"labels must be one [H, W] map, got shape {labels.shape}")
         ground_areas = {c: int((labels == c).sum()) for c in GROUND_SUBJECTS}
         ground_class = max(GROUND_SUBJECTS, key=lambda c: ground_areas[c])
         if ground_areas[ground_class] == 0:
@@ -202,7 +203,7 @@ class SceneCaptioner:
     def caption_example(self, example: Mapping[str, Any]) -> str:
         """Caption of an example with `labels` (and optionally `instances`)."""
         if "labels" not in example:
-            raise ValueError(f"example must have 'labels', got keys {sorted(example)}")
+            raise InputError(f"example must have 'labels', got keys {sorted(example)}")
         return self.caption(example["labels"], example.get("instances"))
 
 
@@ -228,7 +229,7 @@ class CaptionFiles:
         suffix: str = ".txt",
     ):
         if not suffix.startswith("."):
-            raise ValueError(f"suffix must start with '.', got {suffix!r}")
+            raise InputError(f"suffix must start with '.', got {suffix!r}")
         self.caption_root = pathlib.Path(caption_root)
         self.image_root = pathlib.Path(image_root) if image_root is not None else None
         self.suffix = suffix
@@ -238,25 +239,25 @@ class CaptionFiles:
         image_path = pathlib.Path(image_path)
         if image_path.is_absolute():
             if self.image_root is None:
-                raise ValueError(
+                raise InputError(
                     f"image_path {str(image_path)!r} is absolute but no image_root was given"
                 )
             try:
                 image_path = image_path.relative_to(self.image_root)
             except ValueError:
-                raise ValueError(
+                raise InputError(
                     f"image_path {str(image_path)!r} is not under image_root "
                     f"{str(self.image_root)!r}"
                 ) from None
         if ".." in image_path.parts:
-            raise ValueError(f"image_path must not leave the tree, got {str(image_path)!r}")
+            raise InputError(f"image_path must not leave the tree, got {str(image_path)!r}")
         return self.caption_root / image_path.with_suffix(self.suffix)
 
     def caption(self, image_path: str | os.PathLike) -> str:
         """The caption of an image; `FileNotFoundError` naming the file when it is missing."""
         path = self.caption_path(image_path)
         if not path.is_file():
-            raise FileNotFoundError(f"no caption file {str(path)!r} for image {str(image_path)!r}")
+            raise InputError(f"no caption file {str(path)!r} for image {str(image_path)!r}")
         lines = [re.sub(r"\s+", " ", line).strip() for line in path.read_text("utf-8").split("\n")]
         sentences = []
         for line in filter(None, lines):
@@ -273,7 +274,7 @@ class CaptionFiles:
     def caption_example(self, example: Mapping[str, Any]) -> str:
         """Caption of an example with an `image_path` (str or bytes)."""
         if "image_path" not in example:
-            raise ValueError(f"example must have 'image_path', got keys {sorted(example)}")
+            raise InputError(f"example must have 'image_path', got keys {sorted(example)}")
         image_path = example["image_path"]
         if isinstance(image_path, bytes):
             image_path = image_path.decode("utf-8")

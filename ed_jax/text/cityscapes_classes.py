@@ -6,6 +6,8 @@ used throughout ed_jax (road 7, car 26, sky 23, ...).
 
 from __future__ import annotations
 
+from ed_jax.errors import InputError
+
 CLASS_NAMES: dict[int, str] = {
     0: "unlabeled",
     1: "ego vehicle",
@@ -84,7 +86,7 @@ _CAPTION_WORDS: dict[int, tuple[str, str]] = {
 def class_name(label_id: int) -> str:
     """Cityscapes name of a label id ("car" for 26); `ValueError` for unknown ids."""
     if int(label_id) not in CLASS_NAMES:
-        raise ValueError(f"label_id must be a Cityscapes label id 0-33, got {label_id!r}")
+        raise InputError(f"label_id must be a Cityscapes label id 0-33, got {label_id!r}")
     return CLASS_NAMES[int(label_id)]
 
 

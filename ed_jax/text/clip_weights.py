@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.text.text_encoder import TextEncoder, TextEncoderConfig, text_encoder_config
 
 # Keys of the image tower and of CLIP's contrastive head: present in whole-model
@@ -66,7 +67,7 @@ def read_checkpoint(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], di
     """
     path = pathlib.Path(path)
     if not path.exists():
-        raise ValueError(f"path: checkpoint not found: {str(path)!r}")
+        raise InputError(f"path: checkpoint not found: {str(path)!r}")
     config: dict = {}
     if path.is_dir():
         config_path = path / "config.json"
@@ -79,7 +80,7 @@ def read_checkpoint(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], di
         elif index.is_file():
             files = sorted({path / f for f in json.loads(index.read_text())["weight_map"].values()})
         else:
-            raise ValueError(
+            raise InputError(
                 f"path: folder {str(path)!r} has no model.safetensors(.index.json); "
                 "PyTorch .bin checkpoints must be converted to safetensors first"
             )
@@ -96,7 +97,7 @@ def read_checkpoint(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], di
     if path.suffix == ".npz":
         with np.load(path, allow_pickle=False) as archive:
             return {key: archive[key] for key in archive.files}, config
-    raise ValueError(
+    raise InputError(
         f"path: unsupported checkpoint {str(path)!r}: use .safetensors, .npz or a Hugging Face "
         "folder (PyTorch pickles are not loaded; convert them with safetensors.torch.save_file)"
     )
@@ -224,7 +225,7 @@ def checkpoint_layout(tensors: dict[str, np.ndarray]) -> str:
     if any(key.startswith("text_model.") for key in tensors):
         return "huggingface"
     sample = sorted(tensors)[:5]
-    raise ValueError(
+    raise InputError(
         f"checkpoint holds no CLIP text encoder (no 'token_embedding.weight' or "
         f"'text_model.*' key); first keys: {sample}"
     )
@@ -237,9 +238,9 @@ def canonical_parameters(tensors: dict[str, np.ndarray]) -> dict[str, np.ndarray
     convert = openai_to_canonical if layout == "openai" else hf_to_canonical
     params, missing, unexpected = convert(tensors)
     if missing:
-        raise ValueError(f"{layout} checkpoint is missing text-encoder keys: {missing}")
+        raise InputError(f"{layout} checkpoint is missing text-encoder keys: {missing}")
     if unexpected:
-        raise ValueError(f"{layout} checkpoint has unexpected text-encoder keys: {unexpected}")
+        raise InputError(f"{layout} checkpoint has unexpected text-encoder keys: {unexpected}")
     return params
 
 
@@ -254,10 +255,10 @@ def infer_config(params: dict[str, np.ndarray], hf_config: dict | None = None) -
     layers = 1 + max(int(k.split(".")[1]) for k in params if k.startswith("resblocks."))
     hidden = params["resblocks.0.mlp.c_fc.kernel"].shape[1]
     if hidden % width:
-        raise ValueError(f"MLP width {hidden} is not a multiple of the model width {width}")
+        raise InputError(f"MLP width {hidden} is not a multiple of the model width {width}")
     activation = hf_config.get("hidden_act", "quick_gelu")
     if activation not in ("quick_gelu", "gelu"):
-        raise ValueError(f"hidden_act {activation!r} is not supported (quick_gelu or gelu)")
+        raise InputError(f"hidden_act {activation!r} is not supported (quick_gelu or gelu)")
     eos = hf_config.get("eos_token_id")
     return TextEncoderConfig(
         vocab_size=int(vocab_size),
@@ -288,21 +289,21 @@ def assign_parameters(encoder: TextEncoder, params: dict[str, np.ndarray]) -> No
     flat = nnx.to_flat_state(nnx.state(encoder, nnx.Param))
     expected = {".".join(map(str, path)): variable for path, variable in flat}
     if _layers(params) != _layers(expected):
-        raise ValueError(
+        raise InputError(
             f"checkpoint has {_layers(params)} transformer layers, the encoder "
             f"({encoder.config.width} wide) has {_layers(expected)}"
         )
     missing = sorted(set(expected) - set(params))
     unexpected = sorted(set(params) - set(expected))
     if missing or unexpected:
-        raise ValueError(
+        raise InputError(
             f"parameters do not match the encoder: missing [{_names(missing)}], "
             f"unexpected [{_names(unexpected)}]"
         )
     for name, variable in expected.items():
         value = params[name]
         if tuple(value.shape) != tuple(variable.shape):
-            raise ValueError(
+            raise InputError(
                 f"parameter {name!r} has shape {tuple(value.shape)}, the encoder expects "
                 f"{tuple(variable.shape)}"
             )

@@ -15,6 +15,7 @@ import functools
 import re
 from collections.abc import Sequence
 
+from ed_jax.errors import InputError
 from ed_jax.text.tokenizer import ClipTokenizer, load_tokenizer
 
 _SENTENCE_END = re.compile(r"(?<=[.!?])\s+")
@@ -84,7 +85,7 @@ def combine_text(
         The combined text; "" when both parts are off or empty.
     """
     if isinstance(sentences, str):
-        raise ValueError(f"sentences must be a list of sentences, got the string {sentences!r}")
+        raise InputError(f"sentences must be a list of sentences, got the string {sentences!r}")
     tokenizer = default_tokenizer() if tokenizer is None else tokenizer
     kept: list[str] = []
     if use_caption and caption.strip():

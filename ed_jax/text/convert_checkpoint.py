@@ -20,6 +20,8 @@ import pathlib
 import re
 from collections.abc import Sequence
 
+from ed_jax.errors import InputError
+
 _IMAGE_TOWER = re.compile(r"^(visual\.|vision_model\.|visual_projection\.)")
 
 
@@ -35,7 +37,7 @@ def read_torch_state_dict(path: str | pathlib.Path) -> dict:
         if isinstance(state, dict) and "state_dict" in state:  # open_clip training checkpoints
             state = state["state_dict"]
     if not isinstance(state, dict):
-        raise ValueError(f"path: {path!r} holds a {type(state).__name__}, not a state dict")
+        raise InputError(f"path: {path!r} holds a {type(state).__name__}, not a state dict")
     if state and all(key.startswith("module.") for key in state):
         state = {key[len("module.") :]: value for key, value in state.items()}
     return state

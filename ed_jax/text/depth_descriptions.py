@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.text.cityscapes_classes import OBJECT_CLASSES
 from ed_jax.text.objects import ObjectRegion, segment_objects
 
@@ -77,7 +78,7 @@ def _region_statistics(depth, region_map, count: int, statistic: str):
 def ordinal(number: int) -> str:
     """English ordinal: 1st, 2nd, 3rd, 4th, 11th, 12th, 13th, 21st, 22nd, 101st, 111th."""
     if int(number) != number or number < 0:
-        raise ValueError(f"number must be a non-negative integer, got {number!r}")
+        raise InputError(f"number must be a non-negative integer, got {number!r}")
     number = int(number)
     if number % 100 in (11, 12, 13):
         return f"{number}th"
@@ -121,15 +122,15 @@ def describe_objects(
     depth = np.asarray(depth)
     labels = np.asarray(labels)
     if depth.ndim != 2 or depth.shape != labels.shape:
-        raise ValueError(
+        raise InputError(
             f"depth must be [H, W] with the labels' shape {labels.shape}, got {depth.shape}"
         )
     if not np.all(np.isfinite(depth)) or np.any(depth < 0):
-        raise ValueError("depth must be finite and >= 0 (0 = invalid); got NaN/inf/negative")
+        raise InputError("depth must be finite and >= 0 (0 = invalid); got NaN/inf/negative")
     if statistic not in _STATISTICS:
-        raise ValueError(f"statistic must be one of {sorted(_STATISTICS)}, got {statistic!r}")
+        raise InputError(f"statistic must be one of {sorted(_STATISTICS)}, got {statistic!r}")
     if max_depth is not None and not max_depth > 0:
-        raise ValueError(f"max_depth must be > 0, got {max_depth!r}")
+        raise InputError(f"max_depth must be > 0, got {max_depth!r}")
 
     if segmentation is None:
         segmentation = segment_objects(
@@ -141,7 +142,7 @@ def describe_objects(
         )
     region_map, regions = segmentation
     if np.shape(region_map) != labels.shape:
-        raise ValueError(
+        raise InputError(
             f"segmentation's region map must have the labels' shape {labels.shape}, "
             f"got {np.shape(region_map)}"
         )
@@ -189,6 +190,6 @@ def depth_sentences(
 ) -> list[str]:
     """One depth sentence per object, nearest first (the order truncation relies on)."""
     if decimals < 0:
-        raise ValueError(f"decimals must be >= 0, got {decimals!r}")
+        raise InputError(f"decimals must be >= 0, got {decimals!r}")
     ordered = sorted(objects, key=lambda obj: obj.rank)
     return [depth_sentence(obj, name_class=name_class, decimals=decimals) for obj in ordered]

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.text.cityscapes_classes import OBJECT_CLASSES, class_name
 
 
@@ -43,13 +44,13 @@ class ObjectRegion:
 def _check_map(name: str, array, shape=None) -> np.ndarray:
     array = np.asarray(array)
     if array.ndim != 2:
-        raise ValueError(
+        raise InputError(
             f"{name} must be a single [H, W] map (loop over a batch), got shape {array.shape}"
         )
     if shape is not None and array.shape != shape:
-        raise ValueError(f"{name} must have the labels' shape {shape}, got {array.shape}")
+        raise InputError(f"{name} must have the labels' shape {shape}, got {array.shape}")
     if not np.issubdtype(array.dtype, np.integer):
-        raise ValueError(f"{name} must hold integer ids, got dtype {array.dtype}")
+        raise InputError(f"{name} must hold integer ids, got dtype {array.dtype}")
     return array
 
 
@@ -105,12 +106,12 @@ def segment_objects(
     if instances is not None:
         instances = _check_map("instances", instances, labels.shape)
     if int(min_pixels) < 1:
-        raise ValueError(f"min_pixels must be >= 1, got {min_pixels!r}")
+        raise InputError(f"min_pixels must be >= 1, got {min_pixels!r}")
     if not 0.0 <= min_fraction < 1.0:
-        raise ValueError(f"min_fraction must be in [0, 1), got {min_fraction!r}")
+        raise InputError(f"min_fraction must be in [0, 1), got {min_fraction!r}")
     min_pixels = max(int(min_pixels), math.ceil(min_fraction * labels.size))
     if connectivity not in (4, 8):
-        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+        raise InputError(f"connectivity must be 4 or 8, got {connectivity!r}")
     object_classes = tuple(int(c) for c in object_classes)
     for c in object_classes:
         class_name(c)  # validates the id

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax.errors import InputError
+
 Activation = Literal["quick_gelu", "gelu"]
 
 
@@ -56,11 +58,11 @@ class TextEncoderConfig:
         for name in ("vocab_size", "context_length", "width", "layers", "heads", "output_dim"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+                raise InputError(f"{name} must be a positive integer, got {value!r}")
         if self.width % self.heads:
-            raise ValueError(f"width {self.width} must be divisible by heads {self.heads}")
+            raise InputError(f"width {self.width} must be divisible by heads {self.heads}")
         if self.activation not in ("quick_gelu", "gelu"):
-            raise ValueError(f"activation must be 'quick_gelu' or 'gelu', got {self.activation!r}")
+            raise InputError(f"activation must be 'quick_gelu' or 'gelu', got {self.activation!r}")
 
 
 TEXT_ENCODER_PRESETS: dict[str, TextEncoderConfig] = {
@@ -80,7 +82,7 @@ def text_encoder_config(preset: str | TextEncoderConfig, **overrides) -> TextEnc
     elif preset in TEXT_ENCODER_PRESETS:
         config = TEXT_ENCODER_PRESETS[preset]
     else:
-        raise ValueError(f"preset must be one of {sorted(TEXT_ENCODER_PRESETS)}, got {preset!r}")
+        raise InputError(f"preset must be one of {sorted(TEXT_ENCODER_PRESETS)}, got {preset!r}")
     return dataclasses.replace(config, **overrides)
 
 
@@ -198,11 +200,11 @@ class TextEncoder(nnx.Module):
             float32 [B, output_dim] text features.
         """
         if tokens.ndim != 2 or tokens.shape[1] > self.config.context_length:
-            raise ValueError(
+            raise InputError(
                 f"tokens must be [B, T<={self.config.context_length}], got shape {tokens.shape}"
             )
         if not jnp.issubdtype(tokens.dtype, jnp.integer):
-            raise ValueError(f"tokens must be integer ids, got dtype {tokens.dtype}")
+            raise InputError(f"tokens must be integer ids, got dtype {tokens.dtype}")
         length = tokens.shape[1]
         x = self.token_embedding(tokens) + self.positional_embedding[...][:length]  # [B, T, W]
         for block in self.resblocks:

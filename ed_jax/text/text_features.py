@@ -20,6 +20,7 @@ import numpy as np
 from flax import nnx
 
 from ed_jax.atomic_file import atomic_file
+from ed_jax.errors import InputError
 from ed_jax.text.clip_weights import load_text_encoder
 from ed_jax.text.text_encoder import TEXT_ENCODER_PRESETS, TextEncoder
 from ed_jax.text.tokenizer import ClipTokenizer, load_tokenizer
@@ -48,13 +49,13 @@ class TextEncoderSettings:
 
     def __post_init__(self):
         if self.preset not in TEXT_ENCODER_PRESETS:
-            raise ValueError(
+            raise InputError(
                 f"preset must be one of {sorted(TEXT_ENCODER_PRESETS)}, got {self.preset!r}"
             )
         if not isinstance(self.frozen, bool):
-            raise ValueError(f"frozen must be a bool, got {self.frozen!r}")
+            raise InputError(f"frozen must be a bool, got {self.frozen!r}")
         if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size!r}")
+            raise InputError(f"batch_size must be >= 1, got {self.batch_size!r}")
 
     @property
     def cache_features(self) -> bool:
@@ -76,12 +77,12 @@ def build_text_encoder(
     else:
         encoder = TextEncoder(settings.preset, rngs=rngs)
     if tokenizer.vocab_size > encoder.config.vocab_size:
-        raise ValueError(
+        raise InputError(
             f"tokenizer {settings.tokenizer!r} has {tokenizer.vocab_size} tokens, more than "
             f"the encoder's vocab_size {encoder.config.vocab_size}"
         )
     if tokenizer.context_length != encoder.config.context_length:
-        raise ValueError(
+        raise InputError(
             f"tokenizer context {tokenizer.context_length} != encoder context "
             f"{encoder.config.context_length}"
         )
@@ -118,9 +119,9 @@ def encode_texts(
         float32 [N, output_dim] L2-normalised features.
     """
     if isinstance(texts, str):
-        raise ValueError(f"texts must be a sequence of strings, got the string {texts!r}")
+        raise InputError(f"texts must be a sequence of strings, got the string {texts!r}")
     if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size!r}")
+        raise InputError(f"batch_size must be >= 1, got {batch_size!r}")
     encode = make_encode_fn(encoder)
     out = np.zeros((len(texts), encoder.config.output_dim), np.float32)
     for start in range(0, len(texts), batch_size):
@@ -159,7 +160,7 @@ class TextFeatureCache:
     def __post_init__(self):
         index = {str(key): row for row, key in enumerate(self.keys)}
         if len(index) != len(self.keys):
-            raise ValueError("keys must be unique example ids")
+            raise InputError("keys must be unique example ids")
         object.__setattr__(self, "_index", index)
 
     def lookup(self, keys: Sequence[str]) -> np.ndarray:
@@ -197,7 +198,7 @@ class TextFeatureCache:
                 fingerprint=str(archive["fingerprint"]),
             )
         if fingerprint is not None and cache.fingerprint != fingerprint:
-            raise ValueError(
+            raise InputError(
                 f"text feature cache {str(path)!r} was made by another encoder or tokenizer "
                 f"(fingerprint {cache.fingerprint[:12]}..., expected {fingerprint[:12]}...)"
             )
@@ -226,7 +227,7 @@ def cache_text_features(
         The cache (also written to `path` when rebuilt).
     """
     if len(keys) != len(texts):
-        raise ValueError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
+        raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
     fingerprint = encoder_fingerprint(encoder, tokenizer)
     path = pathlib.Path(path)
     if path.is_file():

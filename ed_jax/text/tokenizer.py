@@ -32,6 +32,8 @@ from collections.abc import Sequence
 import numpy as np
 from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers
 
+from ed_jax.errors import InputError
+
 CONTEXT_LENGTH = 77
 START_OF_TEXT = "<|startoftext|>"
 END_OF_TEXT = "<|endoftext|>"
@@ -116,7 +118,7 @@ def clip_vocabulary(merges: Sequence[tuple[str, str]]) -> dict[str, int]:
     tokens += [START_OF_TEXT, END_OF_TEXT]
     vocabulary = {token: index for index, token in enumerate(tokens)}
     if len(vocabulary) != len(tokens):
-        raise ValueError(f"merges produce duplicate tokens ({len(tokens) - len(vocabulary)} dupes)")
+        raise InputError(f"merges produce duplicate tokens ({len(tokens) - len(vocabulary)} dupes)")
     return vocabulary
 
 
@@ -143,7 +145,7 @@ def read_merges_file(
     for number, line in enumerate(body, start=2):
         parts = line.split()
         if len(parts) != 2:
-            raise ValueError(f"merges file {path}: line {number} is not 'left right': {line!r}")
+            raise InputError(f"merges file {path}: line {number} is not 'left right': {line!r}")
         merges.append((parts[0], parts[1]))
     return merges
 
@@ -206,11 +208,11 @@ class ClipTokenizer:
         source: str = "",
     ):
         if context_length < 2:
-            raise ValueError(f"context_length must be >= 2, got {context_length!r}")
+            raise InputError(f"context_length must be >= 2, got {context_length!r}")
         sot_id = backend.token_to_id(START_OF_TEXT)
         eot_id = backend.token_to_id(END_OF_TEXT)
         if sot_id is None or eot_id is None:
-            raise ValueError(f"vocabulary {source!r} lacks {START_OF_TEXT} or {END_OF_TEXT}")
+            raise InputError(f"vocabulary {source!r} lacks {START_OF_TEXT} or {END_OF_TEXT}")
         self.backend = backend
         self.sot_id = int(sot_id)
         self.eot_id = int(eot_id)
@@ -243,7 +245,7 @@ class ClipTokenizer:
             int32 [N, context_length]: start-of-text, BPE ids, end-of-text, zeros.
         """
         if isinstance(texts, str):
-            raise ValueError(f"texts must be a sequence of strings, got the string {texts!r}")
+            raise InputError(f"texts must be a sequence of strings, got the string {texts!r}")
         encodings = self.backend.encode_batch(
             [clean_text(text) for text in texts], add_special_tokens=False
         )
@@ -252,7 +254,7 @@ class ClipTokenizer:
             tokens = [self.sot_id, *encoding.ids, self.eot_id]
             if len(tokens) > self.context_length:
                 if not truncate:
-                    raise ValueError(
+                    raise InputError(
                         f"texts[{row}] needs {len(tokens)} tokens, more than the context "
                         f"length {self.context_length}: {text[:60]!r}..."
                     )
@@ -312,7 +314,7 @@ def load_tokenizer(path: str | pathlib.Path | None = None, **kwargs) -> ClipToke
         return ClipTokenizer.from_merges_file(BUNDLED_VOCABULARY, **kwargs)
     path = pathlib.Path(path)
     if not path.exists():
-        raise ValueError(f"path: tokenizer vocabulary not found: {str(path)!r}")
+        raise InputError(f"path: tokenizer vocabulary not found: {str(path)!r}")
     if path.is_dir():
         if (path / "tokenizer.json").is_file():
             return ClipTokenizer.from_tokenizer_json(path / "tokenizer.json", **kwargs)
@@ -322,7 +324,7 @@ def load_tokenizer(path: str | pathlib.Path | None = None, **kwargs) -> ClipToke
             )
         if (path / OPENAI_MERGES_FILENAME).is_file():
             return ClipTokenizer.from_merges_file(path / OPENAI_MERGES_FILENAME, **kwargs)
-        raise ValueError(
+        raise InputError(
             f"path: directory {str(path)!r} holds none of tokenizer.json, vocab.json + "
             f"merges.txt, {OPENAI_MERGES_FILENAME}"
         )
@@ -330,4 +332,4 @@ def load_tokenizer(path: str | pathlib.Path | None = None, **kwargs) -> ClipToke
         return ClipTokenizer.from_tokenizer_json(path, **kwargs)
     if path.name.endswith((".txt", ".txt.gz")):
         return ClipTokenizer.from_merges_file(path, **kwargs)
-    raise ValueError(f"path: unknown tokenizer file type {str(path)!r} (.txt[.gz] or .json)")
+    raise InputError(f"path: unknown tokenizer file type {str(path)!r} (.txt[.gz] or .json)")

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 from tokenizers import Tokenizer, models, pre_tokenizers, trainers
 
+from ed_jax.errors import InputError
 from ed_jax.text.captions import (
     GROUND_SUBJECTS,
     STUFF_PHRASES,
@@ -74,7 +75,7 @@ def description_corpus(num_scenes: int = DEFAULT_NUM_SCENES, seed: int = 0) -> l
         A list of texts (several per scene).
     """
     if num_scenes < 1:
-        raise ValueError(f"num_scenes must be >= 1, got {num_scenes!r}")
+        raise InputError(f"num_scenes must be >= 1, got {num_scenes!r}")
     rng = np.random.default_rng(seed)
     subjects = list(GROUND_SUBJECTS.values()) + ["A scene"]
     stuff = list(STUFF_PHRASES.values())
@@ -131,7 +132,7 @@ def train_vocabulary(
         The merges, in priority order.
     """
     if vocab_size < 514:
-        raise ValueError(f"vocab_size must be >= 514 (512 byte tokens + 2), got {vocab_size!r}")
+        raise InputError(f"vocab_size must be >= 514 (512 byte tokens + 2), got {vocab_size!r}")
     backend = Tokenizer(models.BPE(end_of_word_suffix=END_OF_WORD))
     backend.pre_tokenizer = clip_backend({}, []).pre_tokenizer
     trainer = trainers.BpeTrainer(

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 class ArrayBatchIterator:
     """Infinite iterator of shuffled fixed-size batches over equally long arrays.
@@ -27,10 +29,10 @@ class ArrayBatchIterator:
     def __init__(self, arrays: dict, batch_size: int, *, seed: int = 0, shuffle: bool = True):
         sizes = {name: len(a) for name, a in arrays.items()}
         if not sizes or len(set(sizes.values())) != 1:
-            raise ValueError(f"arrays must be non-empty and equally long, got lengths {sizes}")
+            raise InputError(f"arrays must be non-empty and equally long, got lengths {sizes}")
         self.num_examples = next(iter(sizes.values()))
         if not 1 <= batch_size <= self.num_examples:
-            raise ValueError(
+            raise InputError(
                 f"batch_size must be in 1..{self.num_examples} (the number of examples), "
                 f"got {batch_size}"
             )
@@ -71,7 +73,7 @@ class ArrayBatchIterator:
     def set_state(self, state: dict) -> None:
         """Continues from a :meth:`get_state` result."""
         if int(state["seed"]) != self.seed:
-            raise ValueError(f"state seed {state['seed']} differs from the iterator's {self.seed}")
+            raise InputError(f"state seed {state['seed']} differs from the iterator's {self.seed}")
         self._epoch = int(state["epoch"])
         self._position = int(state["position"])
         self._order = self._epoch_order(self._epoch)

@@ -23,6 +23,8 @@ import pathlib
 import jax
 import orbax.checkpoint as ocp
 
+from ed_jax.errors import InputError
+
 
 @dataclasses.dataclass(frozen=True)
 class Restored:
@@ -46,7 +48,7 @@ class Checkpointer:
 
     def __init__(self, directory, *, max_to_keep: int = 2, save_interval_steps: int = 1):
         if max_to_keep < 1 or save_interval_steps < 1:
-            raise ValueError(
+            raise InputError(
                 f"max_to_keep and save_interval_steps must be >= 1, got {max_to_keep} and "
                 f"{save_interval_steps}"
             )
@@ -109,7 +111,7 @@ class Checkpointer:
         """
         step = self.latest_step() if step is None else step
         if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+            raise InputError(f"no checkpoint in {str(self.directory)!r}")
         args = ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract_like(abstract_state)),
             data=ocp.args.JsonRestore(),
@@ -129,7 +131,7 @@ class Checkpointer:
         """Only the config item of a checkpoint (to rebuild the model before restoring)."""
         step = self.latest_step() if step is None else step
         if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+            raise InputError(f"no checkpoint in {str(self.directory)!r}")
         out = self._manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
         return out["config"]
 

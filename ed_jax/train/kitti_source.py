@@ -30,6 +30,8 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 #: Splits of the kitti_eigen builder (the Eigen lists: 23,158 train, 697 test lines).
 KITTI_SPLITS = ("train", "test")
 
@@ -65,7 +67,7 @@ def check_fields(available, model_config, *, name: str) -> None:
     missing = [field for field in needed_fields(model_config) if field not in available]
     if missing:
         options = "; ".join(f"{field}: {FIELD_OPTIONS[field]}" for field in missing)
-        raise ValueError(
+        raise InputError(
             f"data set {name} lacks the field(s) {missing} that the model reads (use_esd="
             f"{model_config.use_esd}, use_td={model_config.use_td}, use_dd={model_config.use_dd}); "
             f"rebuild it with {options}, e.g. --set data.tfds_config=with_text"
@@ -92,7 +94,7 @@ def open_builder(data_dir: str, tfds_config: str):
     try:
         builder = tfds.builder(name, data_dir=data_dir or None)
     except ValueError as error:  # a custom config name that was never built there
-        raise ValueError(
+        raise InputError(
             f"data.tfds_config {tfds_config!r}: no data set {name} in {where} ({error}); {how}"
         ) from None
     # A data set of another version was built by another ed_jax (a custom configuration is
@@ -109,8 +111,8 @@ def open_builder(data_dir: str, tfds_config: str):
         if d.is_dir() and d.name[:1].isdigit() and (d / "dataset_info.json").is_file()
     )
     if not versions:
-        raise ValueError(f"data set {name} is not prepared in {where} (data.data_dir); {how}")
-    raise ValueError(
+        raise InputError(f"data set {name} is not prepared in {where} (data.data_dir); {how}")
+    raise InputError(
         f"data set {name} in {where} was built at version(s) {versions}; this ed_jax reads "
         f"{current} ({KittiEigen.RELEASE_NOTES.get(current, 'see its RELEASE_NOTES')}): "
         f"rebuild it; {how}"
@@ -120,7 +122,7 @@ def open_builder(data_dir: str, tfds_config: str):
 def check_split_name(split: str) -> None:
     """Raises a ValueError unless ``split`` is one of :data:`KITTI_SPLITS`."""
     if split not in KITTI_SPLITS:
-        raise ValueError(
+        raise InputError(
             f"split must be one of {', '.join(KITTI_SPLITS)} for dataset 'kitti_eigen', got "
             f"{split!r}"
             + (" (test_shifted exists only for synthetic_roads)" if split == "test_shifted" else "")
@@ -144,7 +146,7 @@ def check_dataset(data_config, model_config, splits) -> object:
     check_fields(tuple(builder.info.features.keys()), model_config, name=label)
     for split in splits:
         if split not in builder.info.splits:
-            raise ValueError(
+            raise InputError(
                 f"split {split!r} is not in {label} (it has {sorted(builder.info.splits)}); "
                 "build it with that split's list (KittiEigenConfig.split_files)"
             )
@@ -210,7 +212,7 @@ def load_kitti_split(
     skip = {k: tfds.decode.SkipDecoding() for k in _UNUSED_IMAGES if k in fields}
     source = builder.as_data_source(split=split, decoders=skip or None)
     if len(source) < 1:
-        raise ValueError(f"split {split!r} of {label} holds no examples")
+        raise InputError(f"split {split!r} of {label} holds no examples")
     # Texts and ids without decoding a single image (the TFDS features decode lazily per key).
     text_source = builder.as_data_source(
         split=split,
@@ -232,7 +234,7 @@ def load_kitti_split(
     if not model_config.uses_text:
         return out
     if featurizer is None:
-        raise ValueError(
+        raise InputError(
             "featurizer is required for a model with text (use_td or use_dd), got None"
         )
     # Fields switched off need not be stored: they enter T_combined as "".
@@ -283,7 +285,7 @@ def resize_sparse_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if (h, w) == (height, width):
         return depth
     if not (1 <= h <= height and 1 <= w <= width):
-        raise ValueError(f"size must be within the depth's {(height, width)}, got {size}")
+        raise InputError(f"size must be within the depth's {(height, width)}, got {size}")
     rows = (np.arange(h) * height) // h  # first source row of each output row
     cols = (np.arange(w) * width) // w
     valid = depth > 0
@@ -418,12 +420,12 @@ class KittiBatches:
 
     def set_state(self, state: dict) -> None:
         if not isinstance(state, dict) or "pipeline" not in state:
-            raise ValueError(
+            raise InputError(
                 f"state must be a KittiBatches.get_state() dict, got {str(state)[:80]!r} (was the "
                 "checkpoint written by a run on another data set?)"
             )
         if int(state["seed"]) != self.seed or int(state["num_examples"]) != self.num_examples:
-            raise ValueError(
+            raise InputError(
                 f"iterator state of seed {state['seed']} over {state['num_examples']} examples "
                 f"cannot resume seed {self.seed} over {self.num_examples} examples (data set "
                 "rebuilt?); use a new --workdir"
@@ -458,7 +460,7 @@ def make_train_batches(
     from data_pipelines.input_pipeline import make_input_pipeline
 
     if batch_size > len(split) // shard_count:
-        raise ValueError(
+        raise InputError(
             f"batch_size {batch_size} exceeds the {len(split) // shard_count} training examples "
             f"of {split.name} on this process"
         )

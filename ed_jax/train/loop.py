@@ -24,6 +24,8 @@ import jax
 import numpy as np
 import tqdm
 
+from ed_jax.atomic_file import atomic_file
+from ed_jax.errors import InputError
 from ed_jax.train import sharding as sharding_lib
 from ed_jax.train.checkpoints import Checkpointer
 from ed_jax.train.step_choice import StepChooser
@@ -55,7 +57,9 @@ class MetricsLog:
                 is_train = all(k == "step" or k.startswith("train/") for k in row)
                 if resume_step is not None and row.get("step", 0) <= resume_step and is_train:
                     keep.append(line)
-            self.path.write_text("".join(line + "\n" for line in keep))
+            # Replaced whole: a kill during the rewrite keeps the previous history.
+            with atomic_file(self.path) as file:
+                file.write("".join(line + "\n" for line in keep).encode("utf-8"))
         self._writer = None
         if tensorboard:
             from tensorboardX import SummaryWriter
@@ -115,7 +119,7 @@ def train_loop(
       NonFiniteLossError: on a NaN/inf loss (nothing is saved for that step).
     """
     if total_steps < 0:
-        raise ValueError(f"total_steps must be >= 0, got {total_steps}")
+        raise InputError(f"total_steps must be >= 0, got {total_steps}")
     resumed_from = checkpointer.latest_step()
     if resumed_from is not None:
         restored = checkpointer.restore(state)

@@ -11,6 +11,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from ed_jax.errors import InputError
+
 SILOG_FORMS = ("wordepth", "paper")
 
 
@@ -46,9 +48,9 @@ def silog_loss(
       Scalar loss (float32). Images without valid pixels contribute 0.
     """
     if form not in SILOG_FORMS:
-        raise ValueError(f"form must be one of {SILOG_FORMS}, got {form!r}")
+        raise InputError(f"form must be one of {SILOG_FORMS}, got {form!r}")
     if pred.shape != gt.shape or pred.ndim != 3:
-        raise ValueError(f"pred and gt must both be [B, H, W], got {pred.shape} and {gt.shape}")
+        raise InputError(f"pred and gt must both be [B, H, W], got {pred.shape} and {gt.shape}")
     valid = (gt > min_depth) & (gt < max_depth)
     # Invalid pixels get log(1) - log(1) = 0 so the gradient stays finite there.
     safe_pred = jnp.where(valid, pred, 1.0)
@@ -77,7 +79,7 @@ def text_kl_loss(mu, log_var):
       log_var: [B, d] latent log-variances.
     """
     if mu.shape != log_var.shape:
-        raise ValueError(f"mu and log_var must match, got {mu.shape} and {log_var.shape}")
+        raise InputError(f"mu and log_var must match, got {mu.shape} and {log_var.shape}")
     per_example = -0.5 * jnp.sum(1.0 + log_var - mu**2 - jnp.exp(log_var), axis=-1)
     return jnp.mean(per_example)
 
@@ -95,7 +97,7 @@ def eps_batch_kl_loss(eps):
     """
     flat = eps.reshape(-1, eps.shape[-1])  # [B*h*w, d]
     if flat.shape[0] < 2:
-        raise ValueError(f"eps needs at least 2 samples for a variance, got shape {eps.shape}")
+        raise InputError(f"eps needs at least 2 samples for a variance, got shape {eps.shape}")
     mean = jnp.mean(flat, axis=0)
     var = jnp.var(flat, axis=0, ddof=1)
     log_var = jnp.log(var + 1e-12)
@@ -119,13 +121,13 @@ class LossConfig:
 
     def __post_init__(self):
         if self.silog_form not in SILOG_FORMS:
-            raise ValueError(f"silog_form must be one of {SILOG_FORMS}, got {self.silog_form!r}")
+            raise InputError(f"silog_form must be one of {SILOG_FORMS}, got {self.silog_form!r}")
         if not 0.0 <= self.min_depth < self.max_depth:
-            raise ValueError(
+            raise InputError(
                 f"need 0 <= min_depth < max_depth, got {self.min_depth} and {self.max_depth}"
             )
         if self.text_kl_weight < 0 or self.eps_kl_weight < 0:
-            raise ValueError(
+            raise InputError(
                 f"KL weights must be >= 0, got text_kl_weight={self.text_kl_weight} "
                 f"eps_kl_weight={self.eps_kl_weight}"
             )

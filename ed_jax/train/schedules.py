@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ed_jax.errors import InputError
+
 
 def polynomial_lr(step, *, init_lr: float, end_lr: float, total_steps: int, power: float = 0.9):
     """(init − end)·(1 − step/total)^power + end, held at ``end_lr`` after ``total_steps``.
@@ -26,8 +28,8 @@ def polynomial_lr(step, *, init_lr: float, end_lr: float, total_steps: int, powe
       float32 scalar learning rate.
     """
     if total_steps <= 0:
-        raise ValueError(f"total_steps must be > 0, got {total_steps}")
+        raise InputError(f"total_steps must be > 0, got {total_steps}")
     if init_lr < 0 or end_lr < 0:
-        raise ValueError(f"learning rates must be >= 0, got init_lr={init_lr} end_lr={end_lr}")
+        raise InputError(f"learning rates must be >= 0, got init_lr={init_lr} end_lr={end_lr}")
     frac = jnp.clip(jnp.asarray(step, jnp.float32) / total_steps, 0.0, 1.0)
     return (init_lr - end_lr) * (1.0 - frac) ** power + end_lr

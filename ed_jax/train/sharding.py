@@ -13,6 +13,8 @@ import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from ed_jax.errors import InputError
+
 DATA_AXIS = "data"
 
 
@@ -34,7 +36,7 @@ def make_data_mesh(num_devices: int | None = None) -> jax.sharding.Mesh:
     devices = jax.devices()
     n = len(devices) if num_devices is None else int(num_devices)
     if not 1 <= n <= len(devices):
-        raise ValueError(f"num_devices must be in 1..{len(devices)}, got {num_devices}")
+        raise InputError(f"num_devices must be in 1..{len(devices)}, got {num_devices}")
     return jax.make_mesh(
         (n,), (DATA_AXIS,), axis_types=(jax.sharding.AxisType.Auto,), devices=devices[:n]
     )
@@ -66,7 +68,7 @@ def shard_batch(batch: dict, mesh: jax.sharding.Mesh) -> dict:
     for key, value in batch.items():
         if isinstance(value, np.ndarray | jax.Array) and value.dtype.kind in "fiub":
             if value.shape[0] % size:
-                raise ValueError(
+                raise InputError(
                     f"batch size {value.shape[0]} of {key!r} must be divisible by the "
                     f"{size} devices of the data mesh"
                 )

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 
 class StepChooser:
     """Seeded Bernoulli(p_text) draws of the step kind.
@@ -21,7 +23,7 @@ class StepChooser:
 
     def __init__(self, seed: int, p_text: float):
         if not 0.0 <= p_text <= 1.0:
-            raise ValueError(f"p_text must be in [0, 1], got {p_text}")
+            raise InputError(f"p_text must be in [0, 1], got {p_text}")
         self.p_text = float(p_text)
         self._rng = np.random.Generator(np.random.PCG64(seed))
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import nnx
 
+from ed_jax.errors import InputError
 from ed_jax.train import sharding as sharding_lib
 from ed_jax.train.losses import LossConfig, eps_batch_kl_loss, text_kl_loss
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, TrainState, merge_model, split_model
@@ -74,7 +75,7 @@ class TrainSteps:
             return self.text(state, batch)
         if kind == "image":
             return self.image(state, batch)
-        raise ValueError(f"kind must be 'text' or 'image', got {kind!r}")
+        raise InputError(f"kind must be 'text' or 'image', got {kind!r}")
 
 
 def make_train_steps(

@@ -21,6 +21,8 @@ import jax.numpy as jnp
 import optax
 from flax import nnx
 
+from ed_jax.errors import InputError
+
 GROUPS: tuple[str, ...] = ("text", "image", "decoder")
 #: Which groups each alternating step updates.
 STEP_GROUPS: dict[str, tuple[str, ...]] = {
@@ -43,7 +45,7 @@ def default_parameter_group(path: tuple) -> str:
         return "decoder"
     if head in _IMAGE_MODULES:
         return "image"
-    raise ValueError(f"parameter path {path!r} belongs to no group (text/image/decoder)")
+    raise InputError(f"parameter path {path!r} belongs to no group (text/image/decoder)")
 
 
 def _group_fn(model: nnx.Module):
@@ -92,12 +94,12 @@ class OptimizerConfig:
 
     def __post_init__(self):
         if self.learning_rate < 0 or self.end_learning_rate < 0:
-            raise ValueError(
+            raise InputError(
                 f"learning rates must be >= 0, got learning_rate={self.learning_rate} "
                 f"end_learning_rate={self.end_learning_rate}"
             )
         if not self.max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
+            raise InputError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
 
 
 def make_optimizer(config: OptimizerConfig) -> optax.GradientTransformation:

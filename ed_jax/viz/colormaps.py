@@ -6,6 +6,8 @@ import functools
 
 import numpy as np
 
+from ed_jax.errors import InputError
+
 DEFAULT_DEPTH_CMAP = "turbo_r"  # near = red, far = blue
 DEFAULT_ERROR_CMAP = "coolwarm"  # too near = blue, too far = red
 
@@ -18,7 +20,7 @@ def colormap_table(name: str, size: int = 256) -> np.ndarray:
     try:
         cmap = matplotlib.colormaps[name]
     except KeyError:
-        raise ValueError(f"cmap must be a matplotlib colour map name, got {name!r}") from None
+        raise InputError(f"cmap must be a matplotlib colour map name, got {name!r}") from None
     return (cmap(np.linspace(0.0, 1.0, size))[:, :3] * 255).round().astype(np.uint8)
 
 
@@ -37,7 +39,7 @@ def colorize(
     """
     values = np.asarray(values, np.float64)
     if not (np.isfinite(vmin) and np.isfinite(vmax) and vmax > vmin):
-        raise ValueError(f"vmin < vmax must be finite, got vmin={vmin}, vmax={vmax}")
+        raise InputError(f"vmin < vmax must be finite, got vmin={vmin}, vmax={vmax}")
     table = colormap_table(cmap)
     valid = (
         np.isfinite(values) if valid is None else (np.asarray(valid, bool) & np.isfinite(values))
@@ -67,7 +69,7 @@ def colorize_depth(
     """
     depth = np.asarray(depth)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape [H, W], got {depth.shape}")
+        raise InputError(f"depth must have shape [H, W], got {depth.shape}")
     return colorize(
         depth, min_depth, max_depth, cmap=cmap, valid=depth > 0, invalid_color=invalid_color
     )
@@ -82,5 +84,5 @@ def colorize_relative_error(
 ) -> np.ndarray:
     """uint8 RGB of signed relative errors (d - gt) / gt in [-limit, limit]; NaN = no sample."""
     if not limit > 0:
-        raise ValueError(f"limit must be > 0, got {limit}")
+        raise InputError(f"limit must be > 0, got {limit}")
     return colorize(relative_error, -limit, limit, cmap=cmap, invalid_color=invalid_color)

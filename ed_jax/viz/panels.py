@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 
+from ed_jax.errors import InputError
 from ed_jax.viz.colormaps import DEFAULT_DEPTH_CMAP
 
 
@@ -63,7 +64,7 @@ def _draw(ax, panel, fig):
             fig,
         )
     else:
-        raise ValueError(
+        raise InputError(
             f"panel must be RGB [H, W, 3], a 2-D map or a DepthPanel, got shape {array.shape}"
         )
 
@@ -94,11 +95,11 @@ def save_panels(
         The path written.
     """
     if len(panels) != len(titles) or not panels:
-        raise ValueError(
+        raise InputError(
             f"need one title per panel, got {len(panels)} panels, {len(titles)} titles"
         )
     if columns < 1:
-        raise ValueError(f"columns must be >= 1, got {columns}")
+        raise InputError(f"columns must be >= 1, got {columns}")
     # A bare Figure renders with Agg and keeps no global pyplot state (safe in threads and
     # on machines without a display).
     from matplotlib.figure import Figure

@@ -9,6 +9,8 @@ from collections.abc import Callable
 
 import jax
 
+from ed_jax.errors import InputError
+
 
 def median_ms(fn: Callable[[], object], *, runs: int = 20, warmup: int = 3) -> float:
     """Median wall time of `fn()` in milliseconds, blocking on JAX results."""
@@ -61,7 +63,7 @@ def _proto_fields(buf: bytes):
             length, i = _varint(buf, i)
             value, i = buf[i : i + length], i + length
         else:
-            raise ValueError(f"unsupported protobuf wire type {wire}")
+            raise InputError(f"unsupported protobuf wire type {wire}")
         yield field, value
 
 

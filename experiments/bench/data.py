@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from ed_jax import cli
+
 
 def _median_rate(run, count: int, repeats: int) -> dict:
     run()  # warm-up (caches, JIT of the embodied-depth kernels)
@@ -76,10 +78,14 @@ def bench_pipeline(batches: int, repeats: int, batch_size: int = 8) -> dict:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--frames", type=int, default=40, help="frames per run at 96x320")
-    parser.add_argument("--large-frames", type=int, default=4, help="frames per run, 375x1242")
-    parser.add_argument("--batches", type=int, default=40)
+    parser.add_argument("--repeats", type=cli.positive_int, default=5)
+    parser.add_argument(
+        "--frames", type=cli.positive_int, default=40, help="frames per run at 96x320"
+    )
+    parser.add_argument(
+        "--large-frames", type=cli.positive_int, default=4, help="frames per run, 375x1242"
+    )
+    parser.add_argument("--batches", type=cli.positive_int, default=40)
     args = parser.parse_args(argv)
     result = {
         "cpu_count": os.cpu_count(),
@@ -98,4 +104,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

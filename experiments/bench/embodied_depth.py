@@ -21,6 +21,7 @@ import time
 import numba
 import numpy as np
 
+from ed_jax import cli
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
 from ed_jax.embodied.fill import fill_holes
@@ -134,7 +135,7 @@ def stage_times(K, normal, offset, labels, runs):
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=int, default=30)
+    parser.add_argument("--runs", type=cli.positive_int, default=30)
     args = parser.parse_args(argv)
     frames = sample_frames()
     source = "kitti_samples (ESPNetv2 labels, nominal plane)" if frames else "synthetic"
@@ -206,4 +207,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ed_jax import cli
 from ed_jax.models import PARAMETER_GROUPS, DepthModel, count_parameters, model_config
 
 #: Timed repetitions after one warm-up; the paper preset is costly on CPU, so fewer.
@@ -104,12 +105,14 @@ def _bench_image_gradient(config, graphdef, state, repeats, batch=8):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--presets", nargs="+", default=["tiny", "small", "paper"])
-    parser.add_argument("--batch", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=None, help="override timed repetitions")
+    parser.add_argument("--batch", type=cli.positive_int, default=1)
+    parser.add_argument(
+        "--repeats", type=cli.positive_int, default=None, help="override timed repetitions"
+    )
     args = parser.parse_args(argv)
     for name in args.presets:
         print(json.dumps(bench_preset(name, args.batch, args.repeats)), flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

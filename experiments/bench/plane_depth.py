@@ -13,6 +13,7 @@ import json
 import jax
 import numpy as np
 
+from ed_jax import cli
 from ed_jax import geometry as g
 from experiments.bench.common import machine, median_ms
 
@@ -55,7 +56,7 @@ def measure(K, normal, offset, height: int, width: int, runs: int) -> dict:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=int, default=50)
+    parser.add_argument("--runs", type=cli.positive_int, default=50)
     args = parser.parse_args(argv)
     if args.runs < 20:
         parser.error(f"--runs must be >= 20, got {args.runs}")
@@ -68,4 +69,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -23,6 +23,7 @@ import jax
 import numpy as np
 from flax import nnx
 
+from ed_jax import cli
 from ed_jax.text import (
     SceneCaptioner,
     TextEncoder,
@@ -76,11 +77,11 @@ def texts_for_tokenizer(count: int) -> list[str]:
     return [" ".join([caption, *sentences[k % 4 : k % 4 + 2]]) for k in range(count)]
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--repeats", type=cli.positive_int, default=10)
     parser.add_argument("--skip-encoder", action="store_true")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     result: dict = {
         "cpu_count": os.cpu_count(),
@@ -119,4 +120,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

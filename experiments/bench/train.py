@@ -43,6 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ed_jax import cli
+
 
 def matmul_peak_gflops(n: int = 2048, repeats: int = 10) -> float:
     """Median GFLOP/s of an n×n f32 matmul under jit (2n³ FLOPs)."""
@@ -308,8 +310,8 @@ def bench(
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", default="small", help="model preset")
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--batch-size", type=cli.positive_int, default=8)
+    parser.add_argument("--repeats", type=cli.positive_int, default=5)
     parser.add_argument(
         "--fast-compile", action="store_true", help="XLA CPU backend optimisation level 0"
     )
@@ -366,4 +368,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    cli.run(main)

@@ -17,6 +17,7 @@ import dataclasses
 import itertools
 from collections.abc import Callable, Iterator
 
+from ed_jax.errors import InputError
 from ed_jax.models import ModelConfig, ablation_switches, model_config
 from ed_jax.text import TextEncoderSettings
 from ed_jax.train.losses import LossConfig
@@ -55,23 +56,23 @@ class DataConfig:
 
     def __post_init__(self):
         if self.dataset not in ("synthetic_roads", "kitti_eigen"):
-            raise ValueError(
+            raise InputError(
                 f"dataset must be 'synthetic_roads' or 'kitti_eigen', got {self.dataset!r}"
             )
         # A KITTI number scored without the Garg/Eigen crop would not be comparable with any
         # published one, so the protocol must be one of KITTI's.
         if self.dataset == "kitti_eigen" and not self.eval_protocol.startswith("kitti_eigen"):
-            raise ValueError(
+            raise InputError(
                 "eval_protocol must be a KITTI protocol (kitti_eigen_garg_full, "
                 "kitti_eigen_garg_kb or kitti_eigen_eigen_crop) with dataset 'kitti_eigen', "
                 f"got {self.eval_protocol!r}"
             )
         if not self.tfds_config:
-            raise ValueError(
+            raise InputError(
                 f"tfds_config must name a kitti_eigen config, got {self.tfds_config!r}"
             )
         if self.num_train < 1 or self.num_eval < 1:
-            raise ValueError(
+            raise InputError(
                 f"num_train and num_eval must be >= 1, got {self.num_train} and {self.num_eval}"
             )
 
@@ -120,19 +121,19 @@ class ExperimentConfig:
 
     def __post_init__(self):
         if self.batch_size < 1 or self.total_steps < 1:
-            raise ValueError(
+            raise InputError(
                 f"batch_size and total_steps must be >= 1, got {self.batch_size} and "
                 f"{self.total_steps}"
             )
         if not 0.0 <= self.p_text <= 1.0:
-            raise ValueError(f"p_text must be in [0, 1], got {self.p_text}")
+            raise InputError(f"p_text must be in [0, 1], got {self.p_text}")
         if self.log_every < 1 or self.checkpoint_every < 1:
-            raise ValueError(
+            raise InputError(
                 f"log_every and checkpoint_every must be >= 1, got {self.log_every} and "
                 f"{self.checkpoint_every}"
             )
         if self.loss.max_depth > self.model.max_depth:
-            raise ValueError(
+            raise InputError(
                 f"loss.max_depth {self.loss.max_depth} exceeds model.max_depth "
                 f"{self.model.max_depth}"
             )
@@ -216,7 +217,7 @@ PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
 def get_config(name: str, overrides: dict | None = None) -> ExperimentConfig:
     """Preset ``name`` with dotted-path ``overrides`` applied."""
     if name not in PRESETS:
-        raise ValueError(f"config must be one of {sorted(PRESETS)}, got {name!r}")
+        raise InputError(f"config must be one of {sorted(PRESETS)}, got {name!r}")
     config = PRESETS[name]()
     return apply_overrides(config, overrides or {})
 
@@ -272,7 +273,7 @@ def sweep_points(names: list[str]) -> list[dict]:
     """Product of the named sweeps: one merged override dict per point."""
     for name in names:
         if name not in SWEEPS:
-            raise ValueError(f"sweep must be one of {sorted(SWEEPS)}, got {name!r}")
+            raise InputError(f"sweep must be one of {sorted(SWEEPS)}, got {name!r}")
     points = []
     for combo in itertools.product(*(list(SWEEPS[n]()) for n in names)):
         merged: dict = {}

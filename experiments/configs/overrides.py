@@ -12,6 +12,8 @@ import json
 import types
 import typing
 
+from ed_jax.errors import InputError
+
 
 def parse_value(text: str):
     """JSON value of ``text``, or ``text`` itself when it is not valid JSON."""
@@ -27,7 +29,7 @@ def parse_assignments(items) -> dict:
     for item in items or ():
         key, sep, value = str(item).partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set expects key=value, got {item!r}")
+            raise InputError(f"--set expects key=value, got {item!r}")
         out[key.strip()] = parse_value(value.strip())
     return out
 
@@ -47,7 +49,7 @@ def _coerce(value, annotation, name: str):
                 return _coerce(value, option, name)
             except ValueError as e:
                 errors.append(str(e))
-        raise ValueError(f"{name}={value!r} matches none of {annotation}: {errors}")
+        raise InputError(f"{name}={value!r} matches none of {annotation}: {errors}")
     if annotation is typing.Any:
         return value
     if annotation is bool:
@@ -75,11 +77,11 @@ def _coerce(value, annotation, name: str):
     elif dataclasses.is_dataclass(annotation):
         if isinstance(value, dict):
             return (
-                apply_overrides(annotation(), value)
+                apply_overrides(annotation(), value, prefix=f"{name}.")
                 if _default_constructible(annotation)
                 else annotation(**value)
             )
-    raise ValueError(f"{name} must be {getattr(annotation, '__name__', annotation)}, got {value!r}")
+    raise InputError(f"{name} must be {getattr(annotation, '__name__', annotation)}, got {value!r}")
 
 
 def _default_constructible(cls) -> bool:
@@ -89,12 +91,13 @@ def _default_constructible(cls) -> bool:
     )
 
 
-def apply_overrides(config, overrides: dict):
+def apply_overrides(config, overrides: dict, *, prefix: str = ""):
     """A copy of the frozen dataclass ``config`` with dotted-path fields replaced.
 
     Args:
       config: a (nested) frozen dataclass.
       overrides: {"model.latent_dim": 64, "p_text": 0.1, ...}; values parsed or native.
+      prefix: dotted path of ``config`` inside the outermost config (for messages).
 
     Raises:
       ValueError: unknown field (names the path and the valid fields) or wrong type.
@@ -110,22 +113,23 @@ def apply_overrides(config, overrides: dict):
     hints = typing.get_type_hints(type(config))
     fields = {f.name for f in dataclasses.fields(config)}
     changes = {}
-    for name in {*grouped, *direct}:
+    for path in overrides:
+        name = path.partition(".")[0]
         if name not in fields:
-            raise ValueError(
-                f"unknown config field {name!r} in {type(config).__name__}; "
+            raise InputError(
+                f"unknown config key {prefix + path!r}: {type(config).__name__} has no field "
+                f"{name!r}; "
                 f"valid fields: {sorted(fields)}"
             )
     for name, value in direct.items():
-        changes[name] = _coerce(value, hints[name], name)
+        changes[name] = _coerce(value, hints[name], prefix + name)
     for name, sub in grouped.items():
         current = changes.get(name, getattr(config, name))
         if not dataclasses.is_dataclass(current):
-            raise ValueError(f"{name} is not a nested config; cannot set {list(sub)} inside it")
-        try:
-            changes[name] = apply_overrides(current, sub)
-        except ValueError as e:
-            raise ValueError(f"{name}.{e}") from None
+            raise InputError(
+                f"{prefix + name} is not a nested config; cannot set {list(sub)} inside it"
+            )
+        changes[name] = apply_overrides(current, sub, prefix=f"{prefix}{name}.")
     return dataclasses.replace(config, **changes)
 
 
@@ -145,7 +149,7 @@ def from_dict(cls, data: dict, *, prefix: str = ""):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"unknown config key(s) {[prefix + k for k in unknown]} for {cls.__name__} "
             "(a typo, or written by another version of ed_jax?)"
         )
