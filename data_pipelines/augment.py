@@ -12,9 +12,7 @@ from typing import Any
 import numpy as np
 
 from ed_jax.errors import InputError
-
-KB_CROP_HEIGHT = 352
-KB_CROP_WIDTH = 1216
+from ed_jax.geometry.kb_crop import KB_CROP_HEIGHT, KB_CROP_WIDTH, kb_crop_offsets
 
 
 def image_size(example: dict[str, Any]) -> tuple[int, int]:
@@ -52,19 +50,6 @@ def crop(example: dict[str, Any], top: int, left: int, height: int, width: int) 
         K[1, 2] -= top
         out["K"] = K
     return out
-
-
-def kb_crop_offsets(height: int, width: int) -> tuple[int, int]:
-    """(top, left) of the KITTI benchmark crop (bottom 352 rows, centred 1216 columns).
-
-    Same rule as `ed_jax.geometry.kb_crop_offsets`.
-    """
-    if height < KB_CROP_HEIGHT or width < KB_CROP_WIDTH:
-        raise InputError(
-            f"image size must be at least {KB_CROP_HEIGHT}x{KB_CROP_WIDTH} for the KB crop, "
-            f"got {height}x{width}"
-        )
-    return height - KB_CROP_HEIGHT, (width - KB_CROP_WIDTH) // 2
 
 
 def kb_crop(example: dict[str, Any]) -> dict:

@@ -23,7 +23,7 @@ import grain
 import numpy as np
 
 from data_pipelines import augment
-from data_pipelines.derived_fields import add_derived_fields
+from data_pipelines.synthetic.derived_fields import add_derived_fields
 from ed_jax.errors import InputError
 
 CROP_MODES = (None, "kb", "random", "center", "kb+random")

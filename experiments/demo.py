@@ -28,18 +28,16 @@ import subprocess
 import sys
 import time
 
+from data_pipelines.sources import open_source
+from data_pipelines.synthetic.source import SyntheticSource, synthetic_cache_path, synthetic_split
 from ed_jax import cli
 from ed_jax.errors import output_directory
 from ed_jax.eval.metrics import METRIC_NAMES
-from experiments.ablation import (
-    ablation_config,
-    ablation_overrides,
-    row_entry,
-    run_ablation,
-    write_tables,
-)
-from experiments.configs import parse_assignments
-from experiments.train import EVAL_SPLITS
+from ed_jax.experiment.ablation import ablation_overrides, row_entry, run_ablation, write_tables
+from ed_jax.experiment.overrides import parse_assignments
+from experiments.configs import get_config
+
+EVAL_SPLITS = SyntheticSource.eval_splits
 
 ROWS = {1: "image-only baseline (row 1)", 5: "full model (row 5)"}
 
@@ -54,6 +52,11 @@ def summary_table(results: list[dict]) -> str:
             values = " | ".join(f"{r[split][m]:.4f}" for m in METRIC_NAMES)
             lines.append(f"| {ROWS[r['row']]} | {split} | {values} |")
     return "\n".join(lines)
+
+
+def row_config(name: str, row: int, overrides: dict):
+    """Preset ``name`` with Table 6 row ``row``'s switches (other overrides applied first)."""
+    return get_config(name, ablation_overrides(row, overrides))
 
 
 class RowFailed(RuntimeError):
@@ -104,26 +107,23 @@ def train_rows_in_parallel(
     is rendered twice.
 
     Returns:
-      The rows' ablation entries (as :func:`experiments.ablation.run_ablation`).
+      The rows' ablation entries (as :func:`ed_jax.experiment.ablation.run_ablation`).
 
     Raises:
       RowFailed: a process failed; the others are stopped (rerun to resume them).
     """
-    from ed_jax.train import data_sources
-    from experiments.train import eval_splits_for
-
-    # Built first: a bad override fails here with its ValueError, before anything is written.
-    configs = {row: ablation_config(name, row, overrides) for row in rows}
+    # Built first: a bad override fails here with its InputError, before anything is written.
+    configs = {row: row_config(name, row, overrides) for row in rows}
     workdir = output_directory(workdir, what="--workdir")
     first = configs[rows[-1]]
-    splits = eval_splits_for(first)
+    splits = open_source(first).eval_splits
     data = first.data
     cached = {
         "image_size": first.model.image_size,
         "seed": data.seed,
         "cache_dir": data.cache_dir or None,
     }
-    train_examples = data_sources.synthetic_cache_path("train", data.num_train, **cached)
+    train_examples = synthetic_cache_path("train", data.num_train, **cached)
     total = first.total_steps
     processes = {}
 
@@ -139,7 +139,7 @@ def train_rows_in_parallel(
         processes[rows[-1]] = _start_worker(name, workdir, rows[-1], overrides, log)
         t = time.perf_counter()
         for split in splits:
-            data_sources.synthetic_split(split, data.num_eval, **cached)
+            synthetic_split(split, data.num_eval, **cached)
         while not train_examples.is_file():
             check(rows[-1], processes[rows[-1]])
             if processes[rows[-1]].poll() == 0:
@@ -209,8 +209,9 @@ def main(argv=None) -> int:
     began = time.perf_counter()
     workdir = pathlib.Path(args.workdir)
     if args.sequential:
+        configs = {row: row_config("small", row, overrides) for row in (1, 5)}
         results = run_ablation(
-            "small", workdir, rows=(1, 5), overrides=overrides, progress=not args.no_progress
+            "small", configs, workdir, open_source, progress=not args.no_progress
         )
     else:
         try:

@@ -22,9 +22,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from data_pipelines.derived_fields import compute_embodied_depth  # noqa: E402
-from data_pipelines.synthetic_examples import generate_example  # noqa: E402
-from data_pipelines.synthetic_scene import SceneConfig  # noqa: E402
+from data_pipelines.synthetic.derived_fields import compute_embodied_depth  # noqa: E402
+from data_pipelines.synthetic.examples import generate_example  # noqa: E402
+from data_pipelines.synthetic.scene import SceneConfig  # noqa: E402
 from ed_jax import cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -95,7 +95,7 @@ def kitti_row() -> tuple[str, list[np.ndarray]] | None:
     image_path = KITTI_RAW / DRIVE / "image_02" / "data" / "0000000000.png"
     if not image_path.is_file():
         return None
-    from data_pipelines.kitti_eigen import decode_depth_png
+    from data_pipelines.kitti.eigen import decode_depth_png
     from ed_jax.geometry import (
         plane_from_height_pitch_roll,
         read_kitti_raw_calibration,

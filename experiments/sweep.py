@@ -1,7 +1,7 @@
 """Sweeps: ``python -m experiments.sweep --config NAME --sweep NAME[,NAME] --workdir DIR``.
 
-Named sweeps are generator functions in ``experiments/configs`` (``SWEEPS``); the
-runner takes the product of the named ones, trains each point in its own
+Named sweeps are generator functions in each preset's file, ``experiments/configs/<preset>.py``
+(its ``SWEEPS``); the runner takes the product of the named ones, trains each point in its own
 subdirectory and writes ``DIR/results.md`` and ``DIR/results.csv`` (one row per
 point: the overrides and the final ``test`` metrics).
 """
@@ -14,10 +14,12 @@ import json
 import pathlib
 import re
 
+from data_pipelines.sources import open_source
 from ed_jax import cli
+from ed_jax.errors import output_directory
 from ed_jax.eval.metrics import METRIC_NAMES
+from ed_jax.experiment.run import run_experiment
 from experiments.configs import get_config, parse_assignments, sweep_points
-from experiments.train import run_experiment
 
 
 def point_name(index: int, overrides: dict) -> str:
@@ -28,15 +30,16 @@ def point_name(index: int, overrides: dict) -> str:
 
 def run_sweep(name: str, sweeps: list[str], workdir, *, base=None, split="test", progress=True):
     """Runs every point of the product of ``sweeps``; returns the result rows."""
-    workdir = pathlib.Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    points = sweep_points(sweeps)
+    workdir = output_directory(workdir, what="workdir")
+    points = sweep_points(sweeps, preset=name)
     rows = []
     for i, overrides in enumerate(points):
         config = get_config(name, {**(base or {}), **overrides})
         sub = workdir / point_name(i, overrides)
         print(f"== point {i + 1}/{len(points)}: {json.dumps(overrides)}")
-        out = run_experiment(config, sub, eval_splits=(split,), progress=progress)
+        out = run_experiment(
+            config, sub, open_source(config), eval_splits=(split,), progress=progress
+        )
         rows.append({"point": i, "workdir": sub.name, **overrides, **out[split]["metrics"]})
     keys = list(dict.fromkeys(k for r in rows for k in r))
     with (workdir / "results.csv").open("w", newline="") as f:
@@ -68,7 +71,7 @@ def main(argv=None) -> int:
     names = [s.strip() for s in args.sweep.split(",") if s.strip()]
     try:
         base = parse_assignments(args.set)
-        for overrides in sweep_points(names):
+        for overrides in sweep_points(names, preset=args.config):
             get_config(args.config, {**base, **overrides})
     except ValueError as e:
         parser.error(str(e))

@@ -1,7 +1,8 @@
-"""Shared test setup.
+"""Shared test setup: the environment before JAX starts, and the fixtures.
 
 Four fake CPU devices are requested before JAX starts so that the
 data-parallel tests can compare a sharded run with a one-device run.
+Shared stand-ins (paths, fake models, fake data) are in ``tests/helpers.py``.
 """
 
 import os
@@ -13,19 +14,7 @@ import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
-SHARED = REPO_ROOT.parent / "shared"
-
-
-def require_shared(*parts: str) -> pathlib.Path:
-    """Path under ../shared; skips when absent, fails when CI is set (CI always has it)."""
-    path = SHARED.joinpath(*parts)
-    if not path.exists():
-        message = f"real sample data not found at {path} (the ../shared folder beside the checkout)"
-        if os.environ.get("CI"):
-            pytest.fail(message + "; CI must have it")
-        pytest.skip(message)
-    return path
+from tests.helpers import require_shared  # noqa: E402
 
 
 @pytest.fixture

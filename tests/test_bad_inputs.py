@@ -28,7 +28,7 @@ MODULES = {
     "ddad_embodied": "experiments.ddad_embodied",
     "demo": "experiments.demo",
     "figures_data": "experiments.figures_data",
-    "kitti_validate": "data_pipelines.kitti_validate",
+    "kitti_validate": "data_pipelines.kitti.validate",
     "bench.data": "experiments.bench.data",
     "bench.embodied_depth": "experiments.bench.embodied_depth",
     "bench.model": "experiments.bench.model",

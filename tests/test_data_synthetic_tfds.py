@@ -5,9 +5,9 @@ import tensorflow_datasets as tfds
 
 import data_pipelines  # noqa: F401  (registers the builders)
 from data_pipelines.input_pipeline import make_input_pipeline
-from data_pipelines.synthetic_examples import generate_example
-from data_pipelines.synthetic_roads import SyntheticRoads
-from data_pipelines.synthetic_scene import SceneConfig
+from data_pipelines.synthetic.examples import generate_example
+from data_pipelines.synthetic.roads import SyntheticRoads
+from data_pipelines.synthetic.scene import SceneConfig
 
 
 def test_data_source_builds_and_reads_the_tiny_config(tmp_path):

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from data_pipelines.ddad.embodied import frame_embodied_stages, make_ddad_segmenter
+from data_pipelines.ddad.embodied_eval import evaluate_frames, lidar_road_plane
 from data_pipelines.ddad.frames import iter_ddad_frames
 from ed_jax.geometry import plane_depth
-from experiments import ddad_embodied
+from experiments import ddad_embodied, embodied_eval
+from tests.helpers import require_shared
 
 
 @pytest.fixture(scope="module")
 def evaluated():
-    from conftest import require_shared
-
     samples = require_shared("data", "ddad_samples")
     model = require_shared("models", "espnetv2_cityscapes", "espnetv2_cityscapes.onnx")
     frames = list(
@@ -28,7 +28,7 @@ def evaluated():
         )
     )
     segmenter = make_ddad_segmenter(model)
-    return frames, segmenter, ddad_embodied.evaluate_frames(frames, segmenter)
+    return frames, segmenter, evaluate_frames(frames, segmenter)
 
 
 def test_road_agreement_with_lidar(evaluated):
@@ -69,7 +69,7 @@ def test_lidar_plane_lies_below_the_extrinsics_height(evaluated):
     frames, segmenter, _ = evaluated
     frame = frames[1]
     labels = segmenter.segment(frame.load_image())
-    normal, offset = ddad_embodied.lidar_road_plane(frame, frame.ground_truth(), labels)
+    normal, offset = lidar_road_plane(frame, frame.ground_truth(), labels)
     # The road surface sits ~0.1 m above the vehicle frame's z = 0 here.
     assert 0.05 < frame.plane_offset - offset < 0.15
     # Its orientation agrees with the extrinsics within ~1° (measured 1.05°).
@@ -77,10 +77,6 @@ def test_lidar_plane_lies_below_the_extrinsics_height(evaluated):
 
 
 def test_embodied_eval_dataset_ddad_reproduces_ddad_embodied(evaluated, tmp_path):
-    from conftest import require_shared
-
-    from experiments import embodied_eval
-
     _, _, expected = evaluated
     samples = require_shared("data", "ddad_samples")
     model = require_shared("models", "espnetv2_cityscapes", "espnetv2_cityscapes.onnx")
@@ -109,7 +105,7 @@ def test_embodied_eval_dataset_ddad_reproduces_ddad_embodied(evaluated, tmp_path
 def test_figures_of_one_frame_and_the_same_numbers(evaluated, tmp_path):
     frames, segmenter, expected = evaluated
     one = frames[:1]
-    result = ddad_embodied.evaluate_frames(one, segmenter, figures=tmp_path)
+    result = evaluate_frames(one, segmenter, figures=tmp_path)
     assert result["frames"] == expected["frames"][:1]
     written = sorted(p.name for p in tmp_path.glob("*.png"))
     assert written == [
@@ -129,19 +125,17 @@ class _NoRoadSegmenter:
 
 def test_lidar_plane_without_road_points_keeps_the_extrinsics(evaluated):
     frames, _, _ = evaluated
-    result = ddad_embodied.evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="lidar")
+    result = evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="lidar")
     frame = result["frames"][0]
     assert frame["plane"]["source"] == "extrinsics (lidar fit failed)"
     assert frame["plane"]["height"] == pytest.approx(frames[0].plane_offset, abs=1e-4)
     assert frame["road_label_fraction"] == 0.0 and frame["stages"]["road"]["pixels"] == 0
     with pytest.raises(ValueError, match="plane must be one of"):
-        ddad_embodied.evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="nominal")
+        evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="nominal")
 
 
 def test_embodied_eval_ddad_reads_label_files(evaluated, tmp_path):
     """--labels-root: PNGs at each image's path relative to the folder of the scene folders."""
-    from experiments import embodied_eval
-
     frames, _, _ = evaluated
     root = frames[0].scene.directory.parent
     labels = tmp_path / "labels"
@@ -160,3 +154,11 @@ def test_embodied_eval_ddad_reads_label_files(evaluated, tmp_path):
         # Everything is road, so the road stage is the plane depth, like the surface stage.
         assert frame["stages"]["road"] == frame["stages"]["surface"]
         assert frame["stages"]["road"]["pixels"] > 2000
+    # experiments.ddad_embodied runs the same evaluation (files:DIR) and writes it as JSON.
+    out = tmp_path / "ddad_embodied.json"
+    same = ddad_embodied.main(
+        ["--ddad-root", str(root), "--scenes", "scene_02", "--segmenter", f"files:{labels}",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert same["plane"] == "extrinsics" and same["frames"] == result["frames"]
+    assert json.loads(out.read_text()) == json.loads(json.dumps(same))

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from experiments import ablation, demo
-from experiments.configs import to_dict
+from ed_jax.experiment.config import to_dict
+from experiments import demo
 
 
 @pytest.fixture
@@ -16,6 +16,7 @@ def one_device(monkeypatch):
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
 
 
+@pytest.mark.slow
 def test_rows_train_in_their_own_processes_and_give_the_tables(tmp_path, one_device):
     lines = []
     results = demo.train_rows_in_parallel(
@@ -38,7 +39,7 @@ def test_rows_train_in_their_own_processes_and_give_the_tables(tmp_path, one_dev
     # The configurations are the ablation runner's: a sequential rerun resumes them as is.
     for r in results:
         saved = json.loads((tmp_path / f"row{r['row']}" / "config.json").read_text())
-        config = ablation.ablation_config("tiny", r["row"], {"total_steps": 2})
+        config = demo.row_config("tiny", r["row"], {"total_steps": 2})
         assert saved == to_dict(config)
 
     # Rerun on the finished rows: the workers reuse their results and the runner returns as
@@ -53,6 +54,7 @@ def test_rows_train_in_their_own_processes_and_give_the_tables(tmp_path, one_dev
     assert "final_metrics.json is reused" in (tmp_path / "row5.log").read_text()
 
 
+@pytest.mark.slow
 def test_a_failing_row_stops_the_demo_and_shows_its_log(tmp_path, one_device):
     # Row 5's directory holds a run of another configuration: its worker exits with an error.
     (tmp_path / "row5" / "checkpoints").mkdir(parents=True)

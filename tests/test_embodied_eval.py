@@ -11,10 +11,17 @@ import pathlib
 import cv2
 import numpy as np
 import pytest
-from conftest import require_shared
 
-from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth
+from data_pipelines.kitti.embodied_eval import (
+    evaluate_kitti_frames,
+    kitti_segmenter,
+    load_kitti_frames,
+)
+from data_pipelines.kitti.frames import discover_frames, load_ground_truth
+from ed_jax.embodied.evaluation import markdown_tables
+from ed_jax.errors import InputError
 from experiments import embodied_eval
+from tests.helpers import require_shared
 
 DRIVE = "2011_09_26_drive_0023_sync"
 # kitti_samples/README.md: (road within_5, within_10, ground within_5, within_10).
@@ -223,6 +230,34 @@ def test_figures_are_written_per_frame(samples, tmp_path):
     assert written == ["image_2__000007_errors.png", "image_2__000007_stages.png"]
     for name in written:
         assert cv2.imread(str(figures / name)).shape[0] > 300
+
+
+def test_library_evaluation_is_what_the_command_writes(samples, nominal_results):
+    root = samples / "object" / "testing"
+    frames = load_kitti_frames(root)
+    labels = samples / "labels_espnetv2" / "object" / "testing"
+    result = evaluate_kitti_frames(frames, kitti_segmenter(root, labels_root=labels))
+    assert [f["id"] for f in result["frames"]] == ["image_2/000007"] and result["skipped"] == []
+    (expected,) = [f for f in nominal_results["frames"] if f["id"].endswith("image_2/000007")]
+    assert result["frames"][0]["stages"] == expected["stages"]
+    assert result["pooled"] == result["pooled_by_group"]["object"] == expected["stages"]
+    table = markdown_tables(result["pooled"], result["pooled_by_group"]).splitlines()
+    road = expected["stages"]["road"]
+    assert table[-2].startswith("| object | ") and table[-1].startswith("| all | ")
+    assert f"{100 * road['within_5']:.2f}%" in table[-1]
+
+
+def test_library_refuses_bad_arguments(samples, tmp_path):
+    with pytest.raises(InputError, match="no KITTI frames"):
+        load_kitti_frames(tmp_path)
+    with pytest.raises(InputError, match="exactly one of labels_root and onnx_path"):
+        kitti_segmenter(samples)
+    frames = load_kitti_frames(samples / "object" / "testing")
+    segmenter = kitti_segmenter(samples, labels_root=samples / "labels_espnetv2")
+    with pytest.raises(InputError, match="plane must be one of .* got 'extrinsics'"):
+        evaluate_kitti_frames(frames, segmenter, plane="extrinsics")
+    with pytest.raises(InputError, match="max_depth must be > 0, got -1"):
+        evaluate_kitti_frames(frames, segmenter, max_depth=-1.0)
 
 
 def test_discovery_prefers_annotated_ground_truth(samples, tmp_path):

@@ -4,6 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
+from data_pipelines.kitti.frames import read_rgb
 from ed_jax.embodied import (
     CITYSCAPES_LABELS,
     TRAIN_ID_TO_LABEL_ID,
@@ -16,7 +17,6 @@ from ed_jax.embodied import (
     make_segmenter,
     train_ids_to_label_ids,
 )
-from ed_jax.embodied.kitti_frames import read_rgb
 from ed_jax.embodied.segmenter import read_label_png
 
 

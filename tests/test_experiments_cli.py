@@ -5,9 +5,10 @@ import sys
 
 import pytest
 
-from tests.conftest import REPO_ROOT
+from tests.helpers import REPO_ROOT
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -1,11 +1,15 @@
-"""Configs: presets, safe dotted overrides, JSON round trip, named sweeps, table writers."""
+"""Configs: presets (one file each), safe dotted overrides, JSON round trip, per-preset sweeps,
+table writers."""
 
 import json
 
 import pytest
 
-from experiments import ablation, configs, demo, sweep
-from experiments.configs import overrides
+from data_pipelines.sources import open_source
+from ed_jax.experiment import ablation, overrides
+from ed_jax.experiment.run import write_config_file
+from experiments import configs, demo, sweep
+from experiments.configs import paper, small, tiny
 
 
 def test_presets_build_and_differ():
@@ -77,14 +81,54 @@ def test_sweeps_take_the_product_of_named_generators():
         "p_text": 0.01,
     }
     assert all(configs.get_config("tiny", p) for p in points)
-    with pytest.raises(ValueError, match="sweep must be one of"):
-        configs.sweep_points(["nope"])
+    assert configs.sweep_points(["ablation", "p_text"], preset="paper") == points
     assert sweep.point_name(3, {"optimizer.learning_rate": 0.001}) == "003_learning_rate-0.001"
 
 
+@pytest.mark.parametrize("module", [tiny, small, paper], ids=lambda m: m.__name__)
+def test_each_preset_file_is_what_the_registry_serves(module):
+    name = module.__name__.rsplit(".", 1)[-1]
+    assert module.get_config() == configs.get_config(name) and module.get_config().name == name
+    assert configs.PRESETS[name] is module.get_config
+    assert configs.PRESET_SWEEPS[name] is module.SWEEPS
+    assert set(module.SWEEPS) == {"ablation", "p_text", "learning_rate", "silog_form", "kl_weight"}
+    # The top docstring says how to run it and what to expect.
+    assert f"--config {name}" in module.__doc__ and "Expected result" in module.__doc__
+
+
+def test_learning_rate_sweeps_are_relative_to_their_preset():
+    def rates(preset):
+        points = configs.sweep_points(["learning_rate"], preset=preset)
+        lr = [p["optimizer.learning_rate"] for p in points]
+        return lr, [p["optimizer.end_learning_rate"] for p in points]
+
+    # small keeps the points its results were measured with (end rate a tenth of each).
+    lr, end = rates("small")
+    assert lr == [3e-4, 1e-3, 2e-3] and end == [x / 10 for x in lr]
+    assert configs.sweep_points(["learning_rate"]) == configs.sweep_points(
+        ["learning_rate"], preset="small"
+    )
+    assert configs.SWEEPS is small.SWEEPS  # the module-level name of older callers
+    # paper sweeps around its own 3e-5 and keeps its end/initial ratio (1e-5 / 3e-5).
+    lr, end = rates("paper")
+    base = paper.get_config().optimizer
+    assert base.learning_rate in lr and all(1e-5 <= x <= 1e-4 for x in lr)
+    ratio = base.end_learning_rate / base.learning_rate
+    assert end == pytest.approx([x * ratio for x in lr])
+    lr, _ = rates("tiny")
+    assert tiny.get_config().optimizer.learning_rate in lr
+
+
+def test_unknown_sweep_or_preset_is_an_error_naming_it():
+    with pytest.raises(ValueError, match=r"sweep must be one of \[.*'learning_rate'.*got 'nope'"):
+        configs.sweep_points(["p_text", "nope"], preset="paper")
+    with pytest.raises(ValueError, match=r"config must be one of .*got 'huge'"):
+        configs.sweep_points(["p_text"], preset="huge")
+
+
 def test_ablation_rows_set_the_table6_switches_and_models_without_text_skip_text_steps():
-    row1 = ablation.ablation_config("small", 1)
-    row5 = ablation.ablation_config("small", 5, {"seed": 4})
+    row1 = demo.row_config("small", 1, {})
+    row5 = demo.row_config("small", 5, {"seed": 4})
     assert not (row1.model.use_esd or row1.model.use_td) and row1.effective_p_text == 0.0
     assert row5.model.use_dd and row5.seed == 4 and row5.effective_p_text == 0.1
     assert row1.total_steps == row5.total_steps and row1.data == row5.data
@@ -115,10 +159,8 @@ def configs_metric_names():
 def _fake_run_experiment(calls):
     from ed_jax.eval.metrics import METRIC_NAMES
 
-    def fake(config, workdir, *, eval_splits=None, progress=True, **_):
-        from experiments.train import eval_splits_for
-
-        eval_splits = eval_splits or eval_splits_for(config)
+    def fake(config, workdir, source, *, eval_splits=None, progress=True, **_):
+        eval_splits = eval_splits or source.eval_splits
         calls.append((config, str(workdir)))
         value = 0.1 * config.seed + 0.01 * config.model.use_esd + config.p_text
         metrics = dict.fromkeys(METRIC_NAMES, value)
@@ -149,7 +191,8 @@ def test_sweep_runner_trains_each_point_in_its_own_directory_and_writes_tables(
 def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
     calls = []
     monkeypatch.setattr(ablation, "run_experiment", _fake_run_experiment(calls))
-    results = ablation.run_ablation("tiny", tmp_path, rows=(1, 5), progress=False)
+    row_configs = {row: demo.row_config("tiny", row, {}) for row in (1, 5)}
+    results = ablation.run_ablation("tiny", row_configs, tmp_path, open_source, progress=False)
     assert [r["row"] for r in results] == [1, 5]
     assert [c.model.ablation_row for c, _ in calls] == [1, 5]
     saved = json.loads((tmp_path / "ablation.json").read_text())
@@ -158,29 +201,28 @@ def test_ablation_runner_writes_both_tables(tmp_path, monkeypatch):
     assert "## test" in text and "## test_shifted" in text
     # KITTI has no test_shifted: the tables follow the data set's splits.
     kitti = {"data.dataset": "kitti_eigen", "data.eval_protocol": "kitti_eigen_garg_full"}
+    row_configs = {row: demo.row_config("tiny", row, kitti) for row in (1, 2)}
     results = ablation.run_ablation(
-        "tiny", tmp_path / "kitti", rows=(1, 2), overrides=kitti, progress=False
+        "tiny", row_configs, tmp_path / "kitti", open_source, progress=False
     )
     assert all("test" in r and "test_shifted" not in r for r in results)
     assert "## test_shifted" not in (tmp_path / "kitti" / "ablation.md").read_text()
 
 
 def test_a_work_directory_resumes_only_its_own_configuration(tmp_path):
-    from experiments.train import _check_config_file
-
     config = configs.to_dict(configs.get_config("tiny"))
     (tmp_path / "checkpoints").mkdir()
     older = json.loads(json.dumps(config))
     del older["model"]["rgb_skip_scales"]  # written before the setting existed: its default
     (tmp_path / "config.json").write_text(json.dumps(older))
-    _check_config_file(tmp_path, config)
+    write_config_file(tmp_path, config)
     assert json.loads((tmp_path / "config.json").read_text()) == config  # now spelled in full
 
     other = configs.to_dict(configs.get_config("tiny", {"model.latent_dim": 12, "p_text": 0.2}))
     with pytest.raises(ValueError, match=r"differs in \['model\.latent_dim', 'p_text'\]"):
-        _check_config_file(tmp_path, other)
+        write_config_file(tmp_path, other)
     newer = json.loads(json.dumps(config))
     newer["model"]["from_the_future"] = 1
     (tmp_path / "config.json").write_text(json.dumps(newer))
     with pytest.raises(ValueError, match=r"cannot be read by this version.*from_the_future"):
-        _check_config_file(tmp_path, config)
+        write_config_file(tmp_path, config)

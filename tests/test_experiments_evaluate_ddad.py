@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from ed_jax import cli
+from ed_jax.experiment.trained import load_trained
 from experiments import evaluate
 
 
 @pytest.fixture(scope="module")
 def shared_inputs():
-    from conftest import require_shared
+    from tests.helpers import require_shared
 
     samples = require_shared("data", "ddad_samples")
     onnx = require_shared("models", "espnetv2_cityscapes", "espnetv2_cityscapes.onnx")
@@ -27,14 +28,23 @@ def shared_inputs():
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
+    from data_pipelines.sources import open_source
+    from ed_jax.experiment.run import run_experiment
     from experiments.configs import get_config
-    from experiments.train import run_experiment
 
     # p_text 0: only the image step is compiled (the test budget); the text VAE still
     # conditions the image branch, so the text path is exercised at evaluation.
     config = get_config("tiny", {"total_steps": 2, "p_text": 0.0})
     path = tmp_path_factory.mktemp("tiny_run")
-    run_experiment(config, path, eval_splits=(), figures=False, progress=False, log=lambda _: 0)
+    run_experiment(
+        config,
+        path,
+        open_source(config),
+        eval_splits=(),
+        figures=False,
+        progress=False,
+        log=lambda _: 0,
+    )
     return path
 
 
@@ -112,17 +122,16 @@ def test_metrics_equal_the_protocol_on_the_saved_predictions(evaluated, shared_i
 
 def test_prediction_is_the_model_on_the_documented_inputs(evaluated, shared_inputs, tmp_path):
     from data_pipelines.ddad.embodied import make_ddad_segmenter, resize_labels
-    from data_pipelines.derived_fields import compute_text_fields
+    from data_pipelines.synthetic.derived_fields import compute_text_fields
     from ed_jax.embodied import embodied_depth_stages
     from ed_jax.eval.inference import Predictor
     from ed_jax.geometry import resize_intrinsics
-    from ed_jax.train.data_sources import combined_texts
-    from experiments.train import make_featurizer
+    from ed_jax.text.featurizer import combined_texts, make_featurizer
 
     result, predictions = evaluated
     samples, onnx = shared_inputs
     frame = _frames(samples)[1]
-    run, state, config = evaluate.load_trained(pathlib.Path(result["workdir"]))
+    run, state, config = load_trained(pathlib.Path(result["workdir"]))
     size = (32, 64)
     assert config.model.max_depth == 80.0 and config.model.use_td and config.model.use_dd
     labels = resize_labels(make_ddad_segmenter(onnx).segment(frame.load_image()), size)

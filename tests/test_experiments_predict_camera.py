@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from ed_jax import geometry
-from experiments.predict import read_camera
-from tests.conftest import REPO_ROOT
+from ed_jax.predict import read_camera
+from tests.helpers import REPO_ROOT
 
 
 def test_json_camera_file():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ed_jax import geometry as g
-from tests.conftest import REPO_ROOT
+from tests.helpers import REPO_ROOT
 
 
 def test_example_camera_file_reads():

@@ -1,7 +1,6 @@
 """KITTI Eigen builder and validator on the real sample frames, laid out as a miniature
 manual-download folder (symlinks) with a miniature split file made here."""
 
-import os
 import pathlib
 
 import numpy as np
@@ -10,78 +9,16 @@ import tensorflow_datasets as tfds
 
 import data_pipelines  # noqa: F401  (registers the builders)
 from data_pipelines.input_pipeline import make_input_pipeline, normalize_example
-from data_pipelines.kitti_eigen import KittiEigenConfig, decode_depth_png
-from data_pipelines.kitti_layout import packaged_split_file, read_split_file
-from data_pipelines.kitti_validate import format_report, main, validate
-
-DATE = "2011_09_26"
-D23 = "2011_09_26_drive_0023_sync"
-D00 = "2011_09_26_drive_0000_sync"
-
-
-def _link(source, target):
-    target.parent.mkdir(parents=True, exist_ok=True)
-    os.symlink(source, target)
+from data_pipelines.kitti.eigen import KittiEigenConfig, decode_depth_png
+from data_pipelines.kitti.layout import packaged_split_file, read_split_file
+from data_pipelines.kitti.validate import format_report, main, validate
+from tests.helpers import D00, D23, DATE, make_manual_dir
 
 
 @pytest.fixture
 def manual_dir(kitti_samples, tmp_path):
     """raw/ with per-file links, one annotated map, label maps; the split lists 4 frames."""
     return make_manual_dir(kitti_samples, tmp_path)
-
-
-def make_manual_dir(kitti_samples, tmp_path):
-    """(root, split file) of the miniature manual folder (also used by test_train_kitti.py)."""
-    raw = kitti_samples / "raw" / DATE
-    root = tmp_path / "kitti"
-    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
-        _link(raw / name, root / "raw" / DATE / name)
-    for frame in ("0000000000", "0000000001", "0000000002"):
-        image = f"{D23}/image_02/data/{frame}.png"
-        _link(raw / image, root / "raw" / DATE / image)
-        scan = f"{D23}/proj_depth/velodyne_raw/image_02/{frame}.png"
-        _link(raw / scan, root / "raw" / DATE / scan)
-    _link(
-        raw / f"{D00}/image_02/data/0000000000.png",
-        root / "raw" / DATE / D00 / "image_02" / "data" / "0000000000.png",
-    )
-    _link(
-        raw / f"{D00}/velodyne_points/data/0000000000.bin",
-        root / "raw" / DATE / D00 / "velodyne_points" / "data" / "0000000000.bin",
-    )
-    # The samples have no annotated map: frame 0's projected scan (the same uint16 / 256
-    # format) stands in for it, so the annotated reader runs on real KITTI bytes.
-    _link(
-        raw / f"{D23}/proj_depth/velodyne_raw/image_02/0000000000.png",
-        root
-        / "data_depth_annotated"
-        / "train"
-        / D23
-        / "proj_depth"
-        / "groundtruth"
-        / "image_02"
-        / "0000000000.png",
-    )
-    labels = kitti_samples / "labels_espnetv2" / "raw" / DATE
-    for drive, frame in (
-        (D23, "0000000000"),
-        (D23, "0000000001"),
-        (D23, "0000000002"),
-        (D00, "0000000000"),
-    ):
-        relative = f"{drive}/image_02/data/{frame}.png"
-        _link(labels / relative, root / "labels" / DATE / relative)
-    lines = [
-        f"{DATE}/{D23}/image_02/data/0000000000.png "
-        f"{D23}/proj_depth/groundtruth/image_02/0000000000.png 721.5377",
-        f"{DATE}/{D23}/image_02/data/0000000001.png "
-        f"{D23}/proj_depth/groundtruth/image_02/0000000001.png 721.5377",
-        f"{DATE}/{D00}/image_02/data/0000000000.png None 721.5377",
-        f"{DATE}/{D23}/image_02/data/0000000002.png None 721.5377",
-    ]
-    split_file = tmp_path / "mini_test.txt"
-    split_file.write_text("\n".join(lines))
-    return root, split_file
 
 
 def test_shipped_split_lists_have_the_benchmark_counts():
@@ -184,7 +121,7 @@ def test_validator_reports_a_deliberately_removed_file(manual_dir, capsys):
 def test_builder_fails_clearly_on_a_missing_image_and_can_skip_it(manual_dir, tmp_path):
     root, _ = manual_dir
     (root / "raw" / DATE / D23 / "image_02" / "data" / "0000000002.png").unlink()
-    with pytest.raises(ValueError, match="kitti_validate"):
+    with pytest.raises(ValueError, match=r"kitti\.validate"):
         _build(manual_dir, tmp_path)
     source = _build(manual_dir, tmp_path / "skip", skip_missing=True)
     assert len(source) == 3

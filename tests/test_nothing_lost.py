@@ -13,9 +13,10 @@ import os
 
 import pytest
 
+from ed_jax.experiment.config import to_dict
+from ed_jax.experiment.run import write_config_file
 from ed_jax.train.loop import MetricsLog
-from experiments.configs import get_config, to_dict
-from experiments.train import _check_config_file
+from experiments.configs import get_config
 
 
 class Killed(BaseException):
@@ -31,17 +32,17 @@ def _kill_at_rename(monkeypatch):
 
 def test_a_kill_while_writing_config_json_keeps_the_previous_file(tmp_path, monkeypatch):
     config = to_dict(get_config("tiny"))
-    _check_config_file(tmp_path, config)
+    write_config_file(tmp_path, config)
     before = (tmp_path / "config.json").read_bytes()
     (tmp_path / "checkpoints").mkdir()
     with monkeypatch.context() as patch:
         _kill_at_rename(patch)
         with pytest.raises(Killed):
-            _check_config_file(tmp_path, config)
+            write_config_file(tmp_path, config)
     assert (tmp_path / "config.json").read_bytes() == before
     assert json.loads(before) == config
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoints", "config.json"]
-    _check_config_file(tmp_path, config)  # the run resumes: same config, no error
+    write_config_file(tmp_path, config)  # the run resumes: same config, no error
 
 
 def test_metrics_log_drops_a_cut_line_and_rows_after_the_checkpoint(tmp_path):

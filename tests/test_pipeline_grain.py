@@ -7,8 +7,8 @@ import pytest
 
 from data_pipelines import augment
 from data_pipelines.input_pipeline import make_input_pipeline
-from data_pipelines.synthetic_examples import ArraySource, SyntheticSource, generate_arrays
-from data_pipelines.synthetic_scene import SceneConfig
+from data_pipelines.synthetic.examples import ArraySource, SyntheticSource, generate_arrays
+from data_pipelines.synthetic.scene import SceneConfig
 
 CONFIG = SceneConfig(image_size=(32, 96))
 

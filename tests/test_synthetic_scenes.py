@@ -5,14 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from data_pipelines.synthetic_examples import (
+from data_pipelines.synthetic.examples import (
     ArraySource,
     SyntheticSource,
     generate_arrays,
     generate_example,
 )
-from data_pipelines.synthetic_render import OWNER_GROUND, render_scene
-from data_pipelines.synthetic_scene import (
+from data_pipelines.synthetic.render import OWNER_GROUND, render_scene
+from data_pipelines.synthetic.scene import (
     EGO_HALF_WIDTH,
     KITTI_CX,
     KITTI_CY,
@@ -173,7 +173,7 @@ def test_test_shifted_cameras_lie_outside_the_training_range():
 
 
 def dataclass_replace_shifted(config):
-    from data_pipelines.synthetic_scene import split_config
+    from data_pipelines.synthetic.scene import split_config
 
     return split_config("test_shifted", config)
 

@@ -17,70 +17,16 @@ from ed_jax.text import (
     text_encoder_config,
 )
 from ed_jax.text.text_encoder import quick_gelu
-
-VOCAB, WIDTH, LAYERS, CONTEXT, OUT = 50, 128, 2, 12, 16  # width 128 -> OpenAI's rule gives 2 heads
-
-
-def openai_state_dict(seed=0):
-    """A random CLIP state dict in OpenAI's layout, with image-tower keys to be ignored."""
-    rng = np.random.default_rng(seed)
-    normal = lambda *shape: (0.1 * rng.standard_normal(shape)).astype(np.float32)
-    sd = {
-        "token_embedding.weight": normal(VOCAB, WIDTH),
-        "positional_embedding": normal(CONTEXT, WIDTH),
-        "ln_final.weight": 1 + normal(WIDTH),
-        "ln_final.bias": normal(WIDTH),
-        "text_projection": normal(WIDTH, OUT),
-        "logit_scale": np.array(4.6, np.float32),
-        "visual.conv1.weight": normal(4, 3, 2, 2),
-    }
-    for i in range(LAYERS):
-        p = f"transformer.resblocks.{i}."
-        sd |= {
-            p + "ln_1.weight": 1 + normal(WIDTH),
-            p + "ln_1.bias": normal(WIDTH),
-            p + "attn.in_proj_weight": normal(3 * WIDTH, WIDTH),
-            p + "attn.in_proj_bias": normal(3 * WIDTH),
-            p + "attn.out_proj.weight": normal(WIDTH, WIDTH),
-            p + "attn.out_proj.bias": normal(WIDTH),
-            p + "ln_2.weight": 1 + normal(WIDTH),
-            p + "ln_2.bias": normal(WIDTH),
-            p + "mlp.c_fc.weight": normal(4 * WIDTH, WIDTH),
-            p + "mlp.c_fc.bias": normal(4 * WIDTH),
-            p + "mlp.c_proj.weight": normal(WIDTH, 4 * WIDTH),
-            p + "mlp.c_proj.bias": normal(WIDTH),
-        }
-    return sd
-
-
-def numpy_clip_text(sd, tokens, heads=2):
-    """OpenAI's `encode_text`, written out in float64 NumPy from the state dict."""
-    sd = {k: v.astype(np.float64) for k, v in sd.items()}
-
-    def layer_norm(x, name):
-        mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
-        return (x - mean) / np.sqrt(var + 1e-5) * sd[name + ".weight"] + sd[name + ".bias"]
-
-    batch, length = tokens.shape
-    x = sd["token_embedding.weight"][tokens] + sd["positional_embedding"][:length]
-    mask = np.triu(np.full((length, length), -np.inf), k=1)
-    for i in range(LAYERS):
-        p = f"transformer.resblocks.{i}."
-        h = layer_norm(x, p + "ln_1")
-        qkv = h @ sd[p + "attn.in_proj_weight"].T + sd[p + "attn.in_proj_bias"]
-        q, k, v = (
-            a.reshape(batch, length, heads, -1).transpose(0, 2, 1, 3) for a in np.split(qkv, 3, -1)
-        )
-        logits = q @ k.transpose(0, 1, 3, 2) / np.sqrt(q.shape[-1]) + mask
-        weights = np.exp(logits - logits.max(-1, keepdims=True))
-        weights /= weights.sum(-1, keepdims=True)
-        attended = (weights @ v).transpose(0, 2, 1, 3).reshape(batch, length, -1)
-        x = x + attended @ sd[p + "attn.out_proj.weight"].T + sd[p + "attn.out_proj.bias"]
-        h = layer_norm(x, p + "ln_2") @ sd[p + "mlp.c_fc.weight"].T + sd[p + "mlp.c_fc.bias"]
-        h = h / (1 + np.exp(-1.702 * h))
-        x = x + h @ sd[p + "mlp.c_proj.weight"].T + sd[p + "mlp.c_proj.bias"]
-    x = layer_norm(x, "ln_final")
-    return x[np.arange(batch), tokens.argmax(-1)] @ sd["text_projection"]
+from tests.helpers import (
+    CONTEXT,
+    LAYERS,
+    OUT,
+    VOCAB,
+    WIDTH,
+    numpy_clip_text,
+    openai_state_dict,
+    random_tokens,
+)
 
 
 def hf_state_dict(sd):
@@ -114,16 +60,6 @@ def hf_state_dict(sd):
             for suffix in ("weight", "bias"):
                 hf[f"{h}{hf_name}.{suffix}"] = sd[f"{o}{openai_name}.{suffix}"]
     return hf
-
-
-def random_tokens(seed=1, batch=3):
-    rng = np.random.default_rng(seed)
-    tokens = np.zeros((batch, CONTEXT), np.int32)
-    for row, length in enumerate(rng.integers(1, CONTEXT - 2, batch)):
-        tokens[row, 0] = VOCAB - 2
-        tokens[row, 1 : length + 1] = rng.integers(1, VOCAB - 2, length)
-        tokens[row, length + 1] = VOCAB - 1  # end of text: the largest id, as in CLIP
-    return tokens
 
 
 def test_openai_import_matches_numpy_reference(tmp_path):

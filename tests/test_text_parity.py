@@ -89,9 +89,8 @@ def test_text_encoder_matches_transformers(
 
 def test_converted_torch_checkpoint_loads(torch_and_transformers, tmp_path):
     torch, _ = torch_and_transformers
-    from test_text_encoder import numpy_clip_text, openai_state_dict, random_tokens
-
     from ed_jax.text.convert_checkpoint import convert
+    from tests.helpers import numpy_clip_text, openai_state_dict, random_tokens
 
     state = openai_state_dict()
     # A DataParallel-style pickled state dict, as open_clip training writes them.

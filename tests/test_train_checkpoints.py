@@ -1,7 +1,9 @@
-"""Checkpoints: exact resume after a real SIGKILL, non-finite loss keeps the last good one.
+"""Checkpoints: exact resume of the real tiny run after a real SIGKILL, non-finite loss keeps
+the last good one.
 
-This file is also the child script the kill test runs:
-``python tests/test_train_checkpoints.py WORKDIR TOTAL_STEPS``.
+This file is also the child program of the kill test:
+``python -m tests.test_train_checkpoints WORKDIR`` (from the repository root) trains the
+``tiny`` preset through ``run_experiment`` (no evaluation) in WORKDIR.
 """
 
 import functools
@@ -16,15 +18,20 @@ import time
 import numpy as np
 import pytest
 
-HERE = pathlib.Path(__file__).resolve().parent
+# The public training API, imported in this one place (it moves with the experiment code).
+from data_pipelines.sources import open_source
+from ed_jax.experiment.run import run_experiment
+from experiments.configs import get_config
+from tests.helpers import REPO_ROOT, F, H, StandInModel, W, host_leaves, random_batch
+
+#: The kill test's run: ``tiny`` (a checkpoint every 2 steps, metrics every step) for 8 steps.
+#: Each orbax save costs ~0.3–0.7 s on 2 cores, so few checkpoints keep the test short.
+KILL_TEST_OVERRIDES = {"total_steps": 8, "checkpoint_every": 2, "log_every": 1}
 
 
 def _run_training(workdir, total_steps, *, nan_from_call=None, save_every=1):
     import jax
     from flax import nnx
-
-    sys.path.insert(0, str(HERE))
-    from test_train_steps import F, H, StandInModel, W
 
     from ed_jax.train import schedules, steps, train_state
     from ed_jax.train.batches import ArrayBatchIterator
@@ -33,14 +40,7 @@ def _run_training(workdir, total_steps, *, nan_from_call=None, save_every=1):
     from ed_jax.train.losses import LossConfig
     from ed_jax.train.step_choice import StepChooser
 
-    rng = np.random.default_rng(0)
-    n = 10
-    arrays = {
-        "image": rng.integers(0, 255, (n, H, W, 3), dtype=np.uint8),
-        "depth": rng.uniform(2, 40, (n, H, W)).astype(np.float32),
-        "embodied_depth": rng.uniform(2, 40, (n, H, W)).astype(np.float32),
-        "text_feature": rng.normal(size=(n, F)).astype(np.float32),
-    }
+    arrays = random_batch(0, 10, height=H, width=W, features=F)
     model = StandInModel(rngs=nnx.Rngs(0))
     optimizer = train_state.make_optimizer(train_state.OptimizerConfig())
     graphdef, state = train_state.create_train_state(model, optimizer, jax.random.key(7))
@@ -79,58 +79,94 @@ def _run_training(workdir, total_steps, *, nan_from_call=None, save_every=1):
     return leaves, state, summary
 
 
+def _train_tiny(workdir) -> dict:
+    """The child's work: ``tiny`` trained in ``workdir`` (not evaluated)."""
+    config = get_config("tiny", KILL_TEST_OVERRIDES)
+    return run_experiment(
+        config,
+        workdir,
+        open_source(config),
+        eval_splits=(),
+        figures=False,
+        progress=False,
+        log=lambda _: None,
+    )
+
+
 def _child_env(cache_dir):
     env = dict(os.environ)
-    # Shared persistent compilation cache: the resumed child reuses the killed one's programs.
-    env["JAX_COMPILATION_CACHE_DIR"] = str(cache_dir)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
-    env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    # One cache folder for the three children: the resumed run reuses the killed one's
+    # compiled programs (run_experiment turns on the persistent XLA cache under it), rendered
+    # data and text features, so the kill lands in training, not in compilation.
+    env["ED_JAX_CACHE"] = str(cache_dir)
     env["XLA_FLAGS"] = ""  # one CPU device, like most users
     env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep
+    )
     return env
 
 
-def test_sigkilled_run_resumes_to_the_same_state(tmp_path):
-    total = 20
-    env = _child_env(tmp_path / "xla_cache")
+def _final_state(workdir, step: int) -> list[np.ndarray]:
+    """Every array of the checkpointed train state at ``step`` (params, optax states, step,
+    key), read back without a target."""
+    import orbax.checkpoint as ocp
+
+    with ocp.PyTreeCheckpointer() as reader:
+        return host_leaves(reader.restore(workdir / "checkpoints" / str(step) / "state"))
+
+
+def _metric_rows(workdir) -> list[dict]:
+    """metrics.jsonl without the wall-clock speed, which differs from run to run."""
+    rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in row.items() if k != "train/steps_per_second"} for row in rows]
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:Sharding info not provided when restoring")
+def test_sigkilled_real_run_resumes_to_the_same_state(tmp_path):
+    total, every = KILL_TEST_OVERRIDES["total_steps"], KILL_TEST_OVERRIDES["checkpoint_every"]
+    env = _child_env(tmp_path / "cache")
 
     def command(workdir):
         workdir.mkdir()
-        return [sys.executable, str(HERE / "test_train_checkpoints.py"), str(workdir), str(total)]
+        return [sys.executable, "-m", "tests.test_train_checkpoints", str(workdir)]
 
-    # The uninterrupted reference runs first and fills the compilation cache.
+    # The uninterrupted reference runs first and fills the caches.
     straight = tmp_path / "straight"
-    subprocess.run(command(straight), env=env, cwd=HERE.parent, timeout=300, check=True)
-    reference = np.load(straight / "final.npz")
-    assert int(reference["resumed_from"]) == -1
+    subprocess.run(command(straight), env=env, cwd=REPO_ROOT, timeout=300, check=True)
+    summary = json.loads((straight / "final_metrics.json").read_text())["train"]
+    assert summary["resumed_from"] is None and summary["steps_run"] == total
 
     killed = tmp_path / "killed"
     cmd = command(killed)
-    child = subprocess.Popen(cmd, env=env, cwd=HERE.parent)
+    child = subprocess.Popen(cmd, env=env, cwd=REPO_ROOT)
     ckpt_dir = killed / "checkpoints"
-    deadline = time.time() + 120
-    # Kill it mid-run, at an arbitrary moment after a few checkpoints (maybe mid-save).
+    deadline = time.time() + 240
+    # Kill it mid-run, at an arbitrary moment after its first checkpoint (maybe mid-save).
     while time.time() < deadline and child.poll() is None:
         steps = [int(p.name) for p in ckpt_dir.glob("[0-9]*") if p.name.isdigit()]
-        if steps and max(steps) >= 3:
+        if steps and max(steps) >= every:
             time.sleep(np.random.default_rng().uniform(0.0, 0.05))
             break
         time.sleep(0.02)
-    assert child.poll() is None, "child finished before it could be killed"
+    assert child.poll() is None, "child finished (or failed) before it could be killed"
     os.kill(child.pid, signal.SIGKILL)
     assert child.wait(timeout=30) == -signal.SIGKILL
-    assert not (killed / "final.npz").exists()
+    assert not (killed / "final_metrics.json").exists()
 
-    subprocess.run(cmd, env=env, cwd=HERE.parent, timeout=300, check=True)
-    resumed = np.load(killed / "final.npz")
-    assert 3 <= int(resumed["resumed_from"]) < total
-    names = [k for k in reference.files if k.startswith("leaf")]
-    assert names
-    for name in names:
-        np.testing.assert_array_equal(resumed[name], reference[name])
-    # metrics.jsonl describes one trajectory: every step exactly once.
-    rows = [json.loads(line) for line in (killed / "metrics.jsonl").read_text().splitlines()]
+    subprocess.run(cmd, env=env, cwd=REPO_ROOT, timeout=300, check=True)
+    summary = json.loads((killed / "final_metrics.json").read_text())["train"]
+    assert summary["resumed_from"] in range(every, total, every)
+    assert summary["steps_run"] == total - summary["resumed_from"]
+    reference, resumed = _final_state(straight, total), _final_state(killed, total)
+    assert len(reference) == len(resumed) > 50
+    for want, got in zip(reference, resumed, strict=True):
+        np.testing.assert_array_equal(got, want)
+    # metrics.jsonl describes one trajectory: every step exactly once, with the same numbers.
+    rows = _metric_rows(killed)
     assert [r["step"] for r in rows] == list(range(1, total + 1))
+    assert rows == _metric_rows(straight)
 
 
 def test_non_finite_loss_stops_with_message_and_keeps_last_good_checkpoint(tmp_path):
@@ -147,9 +183,4 @@ def test_non_finite_loss_stops_with_message_and_keeps_last_good_checkpoint(tmp_p
 
 
 if __name__ == "__main__":
-    workdir, total = pathlib.Path(sys.argv[1]), int(sys.argv[2])
-    leaves, _, summary = _run_training(workdir, total)
-    resumed = -1 if summary["resumed_from"] is None else summary["resumed_from"]
-    np.savez(
-        workdir / "final.npz", resumed_from=resumed, **{f"leaf{i}": x for i, x in enumerate(leaves)}
-    )
+    _train_tiny(sys.argv[1])

@@ -1,55 +1,93 @@
-"""The alternating steps on the real ``DepthModel`` (tiny preset): groups and frozen halves."""
-
-import functools
+"""The alternating steps on the real ``DepthModel`` (tiny preset), built by the experiment's
+``Run``: groups and frozen halves, and 4-device data parallel == 1 device."""
 
 import jax
 import numpy as np
 import pytest
 
+from ed_jax.experiment.run import Run  # the public training API: one line to update if it moves
 from ed_jax.models import model_config, parameter_group
-from ed_jax.train import schedules, steps, train_state
-from ed_jax.train.losses import LossConfig
+from ed_jax.train import sharding, train_state
 from ed_jax.train.model_init import init_model
+from experiments.configs import get_config
+from tests.helpers import host_copy, host_leaves, random_batch, same_leaves
+
+#: Both step kinds, each more than once; the same sequence on 1 and on 4 devices.
+KINDS = ("text", "image", "image", "text")
 
 
-def _leaves(tree):
-    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+def _batches(config):
+    h, w = config.model.image_size
+    return [
+        random_batch(
+            i, config.batch_size, height=h, width=w, features=config.model.text_feature_dim
+        )
+        for i in range(len(KINDS))
+    ]
 
 
-def _same(a, b):
-    return all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b), strict=True))
+@pytest.fixture(scope="module")
+def one_device():
+    """(config, host copies of the state before and after each step of KINDS, metrics).
+
+    Shared by the tests below so that the tiny model's steps compile once on one device.
+    """
+    config = get_config("tiny", {"num_devices": 1})
+    run = Run(config)
+    assert run.mesh is None
+    state = run.state
+    states, metrics = [host_copy(state)], []
+    for kind, batch in zip(KINDS, _batches(config), strict=True):
+        state, m = run.steps(kind, state, batch)  # the state is donated: keep host copies
+        states.append(host_copy(state))
+        metrics.append({k: float(v) for k, v in m.items()})
+    return config, states, metrics
 
 
-def test_real_model_alternating_steps_update_exactly_their_groups():
-    config = model_config("tiny")
-    model = init_model(config, seed=0)
-    optimizer = train_state.make_optimizer(train_state.OptimizerConfig())
-    graphdef, state = train_state.create_train_state(model, optimizer, jax.random.key(0))
+def test_real_model_alternating_steps_update_exactly_their_groups(one_device):
+    _, states, metrics = one_device
     # The model's own group function agrees with the split.
     for group in train_state.GROUPS:
-        paths = [p for p, _ in jax.tree_util.tree_leaves_with_path(state.params[group])]
+        paths = [p for p, _ in jax.tree_util.tree_leaves_with_path(states[0].params[group])]
         assert paths and all(parameter_group(p) == group for p in paths)
-    lr = functools.partial(schedules.polynomial_lr, init_lr=1e-3, end_lr=1e-4, total_steps=10)
-    fns = steps.make_train_steps(graphdef, optimizer, loss_config=LossConfig(), learning_rate=lr)
-    rng = np.random.default_rng(0)
-    h, w = config.image_size
-    batch = {
-        "image": rng.integers(0, 255, (2, h, w, 3), dtype=np.uint8),
-        "depth": rng.uniform(2, 40, (2, h, w)).astype(np.float32),
-        "embodied_depth": rng.uniform(2, 40, (2, h, w)).astype(np.float32),
-        "text_feature": rng.normal(size=(2, config.text_feature_dim)).astype(np.float32),
-    }
-    for kind, frozen in (("text", "image"), ("image", "text")):
-        before_frozen = jax.tree_util.tree_map(np.asarray, state.params[frozen])
-        before_opt = jax.tree_util.tree_map(np.asarray, state.opt_states[frozen])
-        before_decoder = jax.tree_util.tree_map(np.asarray, state.params["decoder"])
-        state, metrics = fns(kind, state, batch)
-        assert np.isfinite(float(metrics["loss"])) and float(metrics["grad_norm"]) > 0
-        assert _same(state.params[frozen], before_frozen), kind
-        assert _same(state.opt_states[frozen], before_opt), kind
-        assert not _same(state.params["decoder"], before_decoder), kind
-    assert int(state.step) == 2
-    assert int(state.opt_states["decoder"][0].count) == 2
+    counts = {g: 0 for g in train_state.GROUPS}
+    for i, kind in enumerate(KINDS):
+        before, after = states[i], states[i + 1]
+        frozen = "image" if kind == "text" else "text"
+        assert np.isfinite(metrics[i]["loss"]) and metrics[i]["grad_norm"] > 0, kind
+        assert same_leaves(after.params[frozen], before.params[frozen]), (i, kind)
+        assert same_leaves(after.opt_states[frozen], before.opt_states[frozen]), (i, kind)
+        for group in train_state.STEP_GROUPS[kind]:
+            assert not same_leaves(after.params[group], before.params[group]), (i, group)
+            counts[group] += 1
+        assert {g: int(after.opt_states[g][0].count) for g in counts} == counts
+    assert int(states[-1].step) == len(KINDS)
+    assert counts == {"text": 2, "image": 2, "decoder": 4}
+
+
+def test_real_model_four_devices_train_like_one(one_device):
+    assert jax.device_count() >= 4, "conftest requests 4 fake CPU devices"
+    config, states, metrics = one_device
+    run = Run(get_config("tiny", {"num_devices": 4}))  # same seed, same batches
+    assert run.mesh is not None and run.mesh.devices.size == 4
+    assert same_leaves(run.state.params, states[0].params)  # the same initial model
+    state = sharding.replicate(run.state, run.mesh)
+    for i, (kind, batch) in enumerate(zip(KINDS, _batches(config), strict=True)):
+        batch = sharding.shard_batch(batch, run.mesh)
+        assert len(batch["image"].sharding.device_set) == 4
+        state, m = run.steps(kind, state, batch)
+        for name, value in m.items():
+            assert float(value) == pytest.approx(metrics[i][name], rel=1e-5), (i, name)
+    assert all(x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(state.params))
+    assert int(state.step) == len(KINDS)
+    one, four = host_leaves(states[-1].params), host_leaves(state.params)
+    assert len(one) == len(four) > 50
+    # 1e-5 relative to each value and to the model's parameter scale (RMS, 0.13): the
+    # all-reduce sums the batch in another order, and Adam turns those rounding differences
+    # into ~3e-8 differences of the parameters that started at zero (~1e-3 after 4 steps).
+    scale = float(np.sqrt(np.mean(np.concatenate([x.ravel() for x in one]) ** 2)))
+    for a, b in zip(one, four, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * scale)
 
 
 def test_init_model_validates_the_config_eagerly():

@@ -5,15 +5,16 @@ import json
 import math
 import shutil
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import tensorflow_datasets as tfds
 
 import data_pipelines  # noqa: F401  (registers the builders)
-from data_pipelines.kitti_eigen import KittiEigenConfig
+from data_pipelines.kitti.eigen import KittiEigenConfig
+from data_pipelines.sources import open_source
 from experiments.configs import get_config
-from tests.conftest import require_shared
-from tests.test_kitti_eigen import make_manual_dir
+from tests.helpers import make_manual_dir, require_shared
 
 STEPS = 3
 
@@ -62,12 +63,12 @@ def _config(data_dir, cache_dir, **extra):
 @pytest.fixture(scope="module")
 def trained(kitti_data, tmp_path_factory):
     """(config, workdir, run_experiment output) of one uninterrupted 3-step run."""
-    from experiments.train import run_experiment
+    from ed_jax.experiment.run import run_experiment
 
     base = tmp_path_factory.mktemp("kitti_run")
     config = _config(kitti_data, base / "cache")
     workdir = base / "run"
-    out = run_experiment(config, workdir, progress=False, log=lambda _: None)
+    out = run_experiment(config, workdir, open_source(config), progress=False, log=lambda _: None)
     return config, workdir, out
 
 
@@ -117,16 +118,16 @@ def _data_state(workdir, step):
 
 
 def test_iterator_state_round_trip_gives_the_same_next_batches(trained):
-    from ed_jax.train import kitti_source
-    from experiments.train import load_kitti, make_featurizer
+    from data_pipelines.kitti import source as kitti_source
+    from ed_jax.text.featurizer import make_featurizer
 
     config, _, _ = trained
-    split = load_kitti(config, "train", make_featurizer(config))
+    split = kitti_source.KittiSource(config).split("train", make_featurizer(config))
     assert split.text_features.shape == (4, 1024) and len(split.texts) == 4
 
     def batches():
         return kitti_source.make_train_batches(
-            split, image_size=config.model.image_size, batch_size=2, seed=config.seed
+            split, model_config=config.model, batch_size=2, seed=config.seed
         )
 
     first = batches()
@@ -153,7 +154,7 @@ def test_iterator_state_round_trip_gives_the_same_next_batches(trained):
 
 
 def test_resumed_run_continues_exactly(trained, tmp_path):
-    from experiments.train import run_experiment
+    from ed_jax.experiment.run import run_experiment
 
     config, workdir, _ = trained
     copy = tmp_path / "resumed"
@@ -162,7 +163,13 @@ def test_resumed_run_continues_exactly(trained, tmp_path):
     shutil.rmtree(copy / "checkpoints" / str(STEPS))
     (copy / "final_metrics.json").unlink()
     resumed = run_experiment(
-        config, copy, eval_splits=(), progress=False, figures=False, log=lambda _: None
+        config,
+        copy,
+        open_source(config),
+        eval_splits=(),
+        progress=False,
+        figures=False,
+        log=lambda _: None,
     )
     assert resumed["train"]["resumed_from"] == STEPS - 1 and resumed["train"]["steps_run"] == 1
     assert _data_state(copy, STEPS) == _data_state(workdir, STEPS)
@@ -198,21 +205,20 @@ def test_evaluate_cli_scores_the_kitti_test_split(trained, tmp_path, capsys):
 
 
 def test_clear_errors_before_training(kitti_data, tmp_path):
-    from experiments.train import run_experiment
+    from ed_jax.experiment.run import run_experiment
 
     workdir = tmp_path / "run"
     plain = _config(kitti_data, tmp_path, **{"data.tfds_config": "mini_plain"})
     with pytest.raises(ValueError) as error:
-        run_experiment(plain, workdir, progress=False, log=lambda _: None)
+        run_experiment(plain, workdir, open_source(plain), progress=False, log=lambda _: None)
     message = str(error.value)
     assert (
-        "kitti_eigen/mini_plain lacks the field(s) ['embodied_depth', 'caption', 'depth_text']"
-        in message
+        "kitti_eigen/mini_plain lacks the field(s) ['labels', 'caption', 'depth_text']" in message
     )
-    assert "with_derived=True" in message and "captions='captioner'" in message
+    assert "with_labels=True" in message and "captions='captioner'" in message
     assert message.count("lacks") == 1  # one error for every missing field
     # Table 6 row 1 (no embodied depth, no text) reads nothing beyond image and depth.
-    from ed_jax.train import kitti_source
+    from data_pipelines.kitti import source as kitti_source
 
     row1 = _config(
         kitti_data,
@@ -230,6 +236,7 @@ def test_clear_errors_before_training(kitti_data, tmp_path):
         run_experiment(
             _config(kitti_data, tmp_path),
             workdir,
+            open_source(_config(kitti_data, tmp_path)),
             eval_splits=("test", "test_shifted"),
             progress=False,
             log=lambda _: None,
@@ -238,6 +245,7 @@ def test_clear_errors_before_training(kitti_data, tmp_path):
         run_experiment(
             _config(kitti_data, tmp_path, **{"data.tfds_config": "nowhere"}),
             workdir,
+            open_source(_config(kitti_data, tmp_path, **{"data.tfds_config": "nowhere"})),
             progress=False,
             log=lambda _: None,
         )
@@ -247,8 +255,8 @@ def test_clear_errors_before_training(kitti_data, tmp_path):
 
 
 def test_input_resizing_keeps_depths_and_the_camera_consistent():
+    from data_pipelines.kitti import source as kitti_source
     from ed_jax.geometry import resize_intrinsics
-    from ed_jax.train import kitti_source
 
     depth = np.zeros((4, 6), np.float32)
     depth[0, 0], depth[1, 1], depth[3, 5] = 10.0, 20.0, 7.0  # sparse, like projected LiDAR
@@ -256,15 +264,16 @@ def test_input_resizing_keeps_depths_and_the_camera_consistent():
     # Each 2×2 cell: the mean of its valid points only (zeros are missing, not near).
     np.testing.assert_array_equal(small, [[15.0, 0.0, 0.0], [0.0, 0.0, 7.0]])
     K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]], np.float32)
+    # A NumPy K stays NumPy (data threads stay off the JAX runtime) and agrees with JAX's.
+    as_numpy = resize_intrinsics(K, (352, 1216), (32, 64))
+    assert isinstance(as_numpy, np.ndarray) and as_numpy.dtype == np.float32
     np.testing.assert_allclose(
-        kitti_source._resize_intrinsics(K, (352, 1216), (32, 64)),
-        np.asarray(resize_intrinsics(K, (352, 1216), (32, 64))),
-        rtol=1e-6,
+        as_numpy, np.asarray(resize_intrinsics(jnp.asarray(K), (352, 1216), (32, 64))), rtol=1e-6
     )
 
 
 def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypatch):
-    from experiments import train
+    from ed_jax.experiment import run as train
 
     config, workdir, out = trained
     copy = tmp_path / "finished"
@@ -278,7 +287,9 @@ def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypa
         raise Rebuilt  # building the model means the run was not recognised as finished
 
     monkeypatch.setattr(train, "Run", no_run)
-    again = train.run_experiment(config, copy, progress=False, log=lambda _: None)
+    again = train.run_experiment(
+        config, copy, open_source(config), progress=False, log=lambda _: None
+    )
     stored = json.loads((workdir / "final_metrics.json").read_text())
     assert stored["data_version"] == "kitti_eigen/mini_text:1.1.0"
     # The stored results, with the figures' paths in the directory as named now (a copy).
@@ -286,29 +297,40 @@ def test_rerunning_a_finished_run_reuses_its_results(trained, tmp_path, monkeypa
     assert again["test"]["metrics"] == out["test"]["metrics"]
     assert (copy / "metrics.jsonl").read_text() == metrics_lines  # nothing appended
     with pytest.raises(Rebuilt):  # --reevaluate
-        train.run_experiment(config, copy, reuse_finished=False, log=lambda _: None)
+        train.run_experiment(
+            config, copy, open_source(config), reuse_finished=False, log=lambda _: None
+        )
     with pytest.raises(Rebuilt):  # scored on another version of the data
         path = copy / "final_metrics.json"
         path.write_text(json.dumps({**stored, "data_version": "kitti_eigen/mini_text:1.0.0"}))
-        train.run_experiment(config, copy, progress=False, log=lambda _: None)
+        train.run_experiment(config, copy, open_source(config), progress=False, log=lambda _: None)
     (copy / "final_metrics.json").write_text(json.dumps(stored))
 
     # Anything missing sends it down the full path again: a figure, a split, a whole file.
     (copy / "figures" / "test.png").unlink()
     with pytest.raises(Rebuilt):
-        train.run_experiment(config, copy, progress=False, log=lambda _: None)
-    train.run_experiment(config, copy, progress=False, figures=False, log=lambda _: None)
+        train.run_experiment(config, copy, open_source(config), progress=False, log=lambda _: None)
+    train.run_experiment(
+        config, copy, open_source(config), progress=False, figures=False, log=lambda _: None
+    )
     with pytest.raises(Rebuilt):
         train.run_experiment(
-            config, copy, eval_splits=("test", "train"), progress=False, log=lambda _: None
+            config,
+            copy,
+            open_source(config),
+            eval_splits=("test", "train"),
+            progress=False,
+            log=lambda _: None,
         )
     (copy / "final_metrics.json").write_text('{"config": ')  # as if killed mid-write
     with pytest.raises(Rebuilt):
-        train.run_experiment(config, copy, figures=False, progress=False, log=lambda _: None)
+        train.run_experiment(
+            config, copy, open_source(config), figures=False, progress=False, log=lambda _: None
+        )
 
 
 def test_a_data_set_built_by_another_version_is_not_read(kitti_data, tmp_path):
-    from ed_jax.train import kitti_source
+    from data_pipelines.kitti import source as kitti_source
 
     # As if built by an ed_jax before the current KittiEigen.VERSION (its dataset_info.json
     # names the version; tfds would open such a custom configuration at that version).
@@ -319,3 +341,33 @@ def test_a_data_set_built_by_another_version_is_not_read(kitti_data, tmp_path):
     with pytest.raises(ValueError, match=r"built at version\(s\) \['1\.0\.0'\]; this ed_jax reads"):
         kitti_source.open_builder(str(tmp_path / "tfds"), "mini_plain")
     assert kitti_source.open_builder(str(kitti_data), "mini_plain").version == "1.1.0"
+
+
+def test_a_kitti_frame_gives_the_same_inputs_in_training_and_in_predict(kitti_data, tmp_path):
+    """One model-inputs function: the training pipeline (TFDS example → KittiExamples) and
+    `ed_jax.predict` (image file, calibration folder, label PNG) give the network the same
+    image, K and embodied depth for a real KITTI frame."""
+    from data_pipelines.kitti.source import KittiExamples, KittiSource
+    from ed_jax.predict import frame_inputs, read_frame
+
+    samples = require_shared("data", "kitti_samples")
+    # Row 3 (embodied depth and fusion, no text): the inputs are image, K, embodied depth.
+    config = _config(kitti_data, tmp_path, **{"model.use_td": False, "model.use_dd": False})
+    split = KittiSource(config).split("test", featurizer=None)
+    examples = KittiExamples(split, config.model)
+    compared = 0
+    for index, relative in enumerate(split.image_paths):  # Eigen-list paths of raw frames
+        trained = examples[index]
+        frame = read_frame(
+            samples / "raw" / relative,
+            samples / "raw" / relative.split("/")[0],  # the date folder's calibration
+            labels=samples / "labels_espnetv2" / "raw" / relative,
+        )
+        predicted = frame_inputs(frame, config)
+        np.testing.assert_array_equal(trained["image"], predicted["image"])
+        np.testing.assert_allclose(trained["K"], predicted["K"], rtol=1e-6)
+        np.testing.assert_array_equal(trained["embodied_depth"], predicted["embodied_depth"])
+        assert trained["embodied_depth"].shape == tuple(config.model.image_size)
+        assert (trained["embodied_depth"] > 0).all()
+        compared += 1
+    assert compared >= 3

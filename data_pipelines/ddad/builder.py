@@ -49,8 +49,10 @@ from data_pipelines.ddad.frames import (
     iter_ddad_frames,
     resize_rgb,
 )
+from ed_jax.embodied.segmenter import make_segmenter
 from ed_jax.errors import InputError
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
+from ed_jax.model_inputs import scene_text
 
 MANUAL_DOWNLOAD_INSTRUCTIONS = """\
 DDAD cannot be downloaded automatically (licence CC BY-NC-SA 4.0, Toyota Research Institute).
@@ -124,8 +126,6 @@ def _resolve_segmenter(segmenter, root: pathlib.Path):
         raise InputError(f"segmenter must be a Segmenter or a spec string, got {segmenter!r}")
     if segmenter.startswith("onnx:"):
         return make_ddad_segmenter(segmenter[len("onnx:") :])
-    from ed_jax.embodied.segmenter import make_segmenter
-
     return make_segmenter(segmenter, image_root=root)
 
 
@@ -252,10 +252,8 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
             )
             embodied = np.asarray(stages.scene, np.float32)
             if config.captions:
-                from ed_jax.text import SceneCaptioner, depth_sentences, describe_objects
-
-                caption = SceneCaptioner().caption(labels)
-                depth_text = " ".join(depth_sentences(describe_objects(embodied, labels)))
+                text = scene_text(embodied, labels)
+                caption, depth_text = text["caption"], text["depth_text"]
         return {
             "image": _png(cv2.cvtColor(image, cv2.COLOR_RGB2BGR)),
             "depth": frame.ground_truth((height, width)),

@@ -16,13 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from ed_jax.errors import InputError
+from ed_jax.geometry.kb_crop import KB_CROP_HW, kb_crop, uncrop_kb  # noqa: F401  (re-exported)
 
 #: Garg crop as fractions (row start, row end, col start, col end) of the image size.
 GARG_FRACTIONS = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 #: Eigen crop fractions for KITTI.
 EIGEN_FRACTIONS = (0.3324324, 0.91351351, 0.0359477, 0.96405229)
-#: The KITTI benchmark (KB) crop size (rows, cols).
-KB_CROP_HW = (352, 1216)
 
 CROP_NAMES = ("none", "garg", "eigen")
 GARG_VARIANTS = ("full", "kb")
@@ -65,29 +64,3 @@ def crop_mask(name: str, height: int, width: int) -> np.ndarray:
     if name == "eigen":
         return eigen_crop_mask(height, width)
     raise InputError(f"crop must be one of {CROP_NAMES}, got {name!r}")
-
-
-def kb_crop(array: np.ndarray) -> np.ndarray:
-    """Cuts the KB crop (bottom 352 rows, centred 1216 columns) from [H, W, ...]."""
-    height, width = array.shape[:2]
-    if height < KB_CROP_HW[0] or width < KB_CROP_HW[1]:
-        raise InputError(
-            f"array must be at least {KB_CROP_HW} for the KB crop, got {(height, width)}"
-        )
-    top = height - KB_CROP_HW[0]
-    left = (width - KB_CROP_HW[1]) // 2
-    return array[top : top + KB_CROP_HW[0], left : left + KB_CROP_HW[1]]
-
-
-def uncrop_kb(pred: np.ndarray, full_hw: tuple[int, int]) -> np.ndarray:
-    """Pastes a [352, 1216] prediction into a zero [H, W] canvas (the reference's uncropping)."""
-    if tuple(pred.shape[:2]) != KB_CROP_HW:
-        raise InputError(f"pred must be {KB_CROP_HW}, got {pred.shape[:2]}")
-    height, width = full_hw
-    if height < KB_CROP_HW[0] or width < KB_CROP_HW[1]:
-        raise InputError(f"full_hw must be at least {KB_CROP_HW}, got {full_hw}")
-    canvas = np.zeros((height, width) + pred.shape[2:], dtype=pred.dtype)
-    top = height - KB_CROP_HW[0]
-    left = (width - KB_CROP_HW[1]) // 2
-    canvas[top : top + KB_CROP_HW[0], left : left + KB_CROP_HW[1]] = pred
-    return canvas

@@ -1,8 +1,9 @@
 """Batched, jit-compiled inference over arrays: image-branch depth, text-branch depth, samples.
 
-Every function merges the NNX graph with a train state inside ``jax.jit`` (one
-compilation per batch shape); inputs are padded to whole batches so the last,
-partial batch reuses the same program.
+The computations are `DepthModel`'s own (``predict``, ``text_branch``, ``sample_depths``);
+this module batches them. Every function merges the NNX graph with a train state inside
+``jax.jit`` (one compilation per batch shape); inputs are padded to whole batches so the
+last, partial batch reuses the same program.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import jax
 import numpy as np
 
 from ed_jax.errors import InputError
-from ed_jax.train.steps import rgb_to_unit, text_prior
+from ed_jax.models.depth_model import rgb_to_unit
 from ed_jax.train.train_state import merge_model
 
 
@@ -30,9 +31,8 @@ class Predictor:
 
         def image_depth(params, rest, image, embodied_depth, text_feature):
             model = merge_model(graphdef, params, rest)
-            mu, sigma, _ = text_prior(model, text_feature, image.shape[0])
-            depth, _ = model.image_branch(rgb_to_unit(image), embodied_depth, mu, sigma)
-            return depth
+            text = text_feature if model.config.uses_text else None
+            return model.predict(rgb_to_unit(image), embodied_depth, text)
 
         def text_depth(params, rest, text_feature, embodied_depth, key):
             model = merge_model(graphdef, params, rest)

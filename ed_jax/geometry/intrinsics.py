@@ -12,13 +12,10 @@ point by (−left, −top) and leaves the focal lengths unchanged.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
-from ed_jax.errors import InputError
+from ed_jax.geometry.kb_crop import KB_CROP_HEIGHT, KB_CROP_WIDTH, kb_crop_offsets  # noqa: F401
 from ed_jax.geometry.validation import as_float, check_image_size, check_intrinsics, check_positive
-
-#: KITTI benchmark (KB) crop used by BTS/AdaBins/NeWCRFs/WorDepth: 352 × 1216.
-KB_CROP_HEIGHT = 352
-KB_CROP_WIDTH = 1216
 
 
 def make_intrinsics(fx, fy, cx, cy) -> jnp.ndarray:
@@ -73,11 +70,27 @@ def scale_intrinsics(K, scale_x, scale_y) -> jnp.ndarray:
     return jnp.stack([row0, row1, K[..., 2, :]], -2)
 
 
-def resize_intrinsics(K, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> jnp.ndarray:
-    """K for an image resized from src_hw = (H, W) to dst_hw = (h, w)."""
+def resize_intrinsics(K, src_hw: tuple[int, int], dst_hw: tuple[int, int]):
+    """K for an image resized from src_hw = (H, W) to dst_hw = (h, w).
+
+    A NumPy ``K`` [..., 3, 3] gives a NumPy K of its dtype (computed in float64), so data
+    threads stay off the JAX runtime (which would place every K on the accelerator); any
+    other input (a JAX array, a tracer) goes through :func:`scale_intrinsics`.
+    """
     check_image_size(*src_hw)
     check_image_size(*dst_hw)
-    return scale_intrinsics(K, dst_hw[1] / src_hw[1], dst_hw[0] / src_hw[0])
+    scale_y, scale_x = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
+    if isinstance(K, np.ndarray):
+        check_intrinsics(K)
+        dtype = K.dtype if np.issubdtype(K.dtype, np.floating) else np.float64
+        out = np.array(K, np.float64)
+        out[..., 0, :2] *= scale_x
+        out[..., 1, :2] *= scale_y
+        # Principal point under the integer-centre convention: (c + 0.5)·s − 0.5.
+        out[..., 0, 2] = (out[..., 0, 2] + 0.5) * scale_x - 0.5
+        out[..., 1, 2] = (out[..., 1, 2] + 0.5) * scale_y - 0.5
+        return out.astype(dtype)
+    return scale_intrinsics(K, scale_x, scale_y)
 
 
 def crop_intrinsics(K, top, left) -> jnp.ndarray:
@@ -86,14 +99,3 @@ def crop_intrinsics(K, top, left) -> jnp.ndarray:
     K = as_float(K)
     K = K.at[..., 0, 2].add(-as_float(left))
     return K.at[..., 1, 2].add(-as_float(top))
-
-
-def kb_crop_offsets(height: int, width: int) -> tuple[int, int]:
-    """(top, left) of the KITTI benchmark crop: the bottom 352 rows, the centred 1216 columns."""
-    check_image_size(height, width)
-    if height < KB_CROP_HEIGHT or width < KB_CROP_WIDTH:
-        raise InputError(
-            f"image size must be at least {KB_CROP_HEIGHT}x{KB_CROP_WIDTH} for the KB crop, "
-            f"got {height}x{width}"
-        )
-    return height - KB_CROP_HEIGHT, (width - KB_CROP_WIDTH) // 2

@@ -84,6 +84,13 @@ def parameter_group(path) -> str:
     return PARAMETER_GROUPS[first]
 
 
+def rgb_to_unit(image) -> jax.Array:
+    """uint8 [B, H, W, 3] → float32 in [0, 1] (float input is assumed in [0, 1])."""
+    if image.dtype == jnp.uint8:
+        return image.astype(jnp.float32) / 255.0
+    return image.astype(jnp.float32)
+
+
 class DepthSamples(typing.NamedTuple):
     """K depth samples from the latent and their per-pixel statistics (metres)."""
 
@@ -164,6 +171,16 @@ class DepthModel(nnx.Module):
         return parameter_group(path)
 
     # ------------------------------------------------------------------ text side
+
+    def text_prior(self, text_feature, batch_size: int):
+        """(mu, sigma, log_var) [B, d] from the text VAE, or N(0, I) for models without text.
+
+        Table 6 rows 1–3 have no text VAE; their latent is then z = eps~ (mu = 0, sigma = 1).
+        """
+        if self.text_vae is not None:
+            return self.text_vae(text_feature)
+        zeros = jnp.zeros((batch_size, self.config.latent_dim), jnp.float32)
+        return zeros, jnp.ones_like(zeros), zeros
 
     def encode_text(self, text_feature: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Text feature [B, F] → (mu [B, d], sigma [B, d], log_var [B, d])."""

@@ -24,32 +24,13 @@ import optax
 from flax import nnx
 
 from ed_jax.errors import InputError
+from ed_jax.models.depth_model import rgb_to_unit
 from ed_jax.train import sharding as sharding_lib
 from ed_jax.train.losses import LossConfig, eps_batch_kl_loss, text_kl_loss
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, TrainState, merge_model, split_model
 
 #: Batch entries the steps read: uint8 or [0,1] float RGB, metres, text features.
 BATCH_KEYS = ("image", "depth", "embodied_depth", "text_feature")
-
-
-def rgb_to_unit(image) -> jax.Array:
-    """uint8 [B, H, W, 3] → float32 in [0, 1] (float input is assumed in [0, 1])."""
-    if image.dtype == jnp.uint8:
-        return image.astype(jnp.float32) / 255.0
-    return image.astype(jnp.float32)
-
-
-def text_prior(model, text_feature, batch_size: int):
-    """(mu, sigma, log_var) [B, d] from the text VAE, or N(0, I) for models without text.
-
-    Table 6 rows 1–3 have no text VAE; their latent is then z = eps~ (mu = 0, sigma = 1).
-    """
-    text_vae = getattr(model, "text_vae", None)
-    if text_vae is not None:
-        return text_vae(text_feature)
-    d = model.config.latent_dim
-    zeros = jnp.zeros((batch_size, d), jnp.float32)
-    return zeros, jnp.ones_like(zeros), zeros
 
 
 def _clip_by_global_norm(grads, max_norm: float):
@@ -63,12 +44,11 @@ def _clip_by_global_norm(grads, max_norm: float):
 class TrainSteps:
     """The jitted steps: ``text(state, batch)`` and ``image(state, batch)`` → (state, metrics).
 
-    ``predict(state, batch)`` → image-branch depth [B, H, W] (metres) and aux.
+    Inference is the model's own (``DepthModel.predict``, batched by ``ed_jax.eval.Predictor``).
     """
 
     text: Callable
     image: Callable
-    predict: Callable
 
     def __call__(self, kind: str, state: TrainState, batch: dict):
         if kind == "text":
@@ -111,7 +91,7 @@ def make_train_steps(
             kl = text_kl_loss(aux["mu"], aux["log_var"])
             weight = loss_config.text_kl_weight
         else:
-            mu, sigma, _ = text_prior(model, batch.get("text_feature"), gt.shape[0])
+            mu, sigma, _ = model.text_prior(batch.get("text_feature"), gt.shape[0])
             mu, sigma = jax.lax.stop_gradient(mu), jax.lax.stop_gradient(sigma)
             depth, aux = model.image_branch(
                 rgb_to_unit(batch["image"]), batch["embodied_depth"], mu, sigma
@@ -151,24 +131,14 @@ def make_train_steps(
 
         return step
 
-    def predict(state: TrainState, batch: dict):
-        model = merge_model(graphdef, state.params, state.rest)
-        batch_size = batch["image"].shape[0]
-        mu, sigma, _ = text_prior(model, batch.get("text_feature"), batch_size)
-        return model.image_branch(rgb_to_unit(batch["image"]), batch["embodied_depth"], mu, sigma)
-
     if mesh is None:
         jit_step = lambda f: jax.jit(f, donate_argnums=0)
-        jit_predict = jax.jit(predict)
     else:
         rep, data = sharding_lib.replicated(mesh), sharding_lib.batch_sharding(mesh)
         jit_step = lambda f: jax.jit(
             f, in_shardings=(rep, data), out_shardings=(rep, rep), donate_argnums=0
         )
-        jit_predict = jax.jit(predict, in_shardings=(rep, data))
-    return TrainSteps(
-        text=jit_step(make_step("text")), image=jit_step(make_step("image")), predict=jit_predict
-    )
+    return TrainSteps(text=jit_step(make_step("text")), image=jit_step(make_step("image")))
 
 
 def state_model(graphdef, state: TrainState) -> nnx.Module:

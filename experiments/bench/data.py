@@ -36,8 +36,8 @@ def _median_rate(run, count: int, repeats: int) -> dict:
 
 
 def bench_synthetic(image_size, frames: int, repeats: int, derived: bool) -> dict:
-    from data_pipelines.synthetic_examples import generate_example
-    from data_pipelines.synthetic_scene import SceneConfig
+    from data_pipelines.synthetic.examples import generate_example
+    from data_pipelines.synthetic.scene import SceneConfig
 
     config = SceneConfig(image_size=image_size)
     counter = iter(range(10**9))
@@ -52,8 +52,8 @@ def bench_synthetic(image_size, frames: int, repeats: int, derived: bool) -> dic
 
 def bench_pipeline(batches: int, repeats: int, batch_size: int = 8) -> dict:
     from data_pipelines.input_pipeline import make_input_pipeline
-    from data_pipelines.synthetic_examples import ArraySource, generate_arrays
-    from data_pipelines.synthetic_scene import SceneConfig
+    from data_pipelines.synthetic.examples import ArraySource, generate_arrays
+    from data_pipelines.synthetic.scene import SceneConfig
 
     arrays = generate_arrays(64, config=SceneConfig(image_size=(96, 320)), embodied=True)
     seeds = iter(range(10**9))

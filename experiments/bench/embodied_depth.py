@@ -21,12 +21,12 @@ import time
 import numba
 import numpy as np
 
+from data_pipelines.kitti.frames import discover_frames, load_ground_truth, read_rgb
 from ed_jax import cli
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
 from ed_jax.embodied.fill import fill_holes
 from ed_jax.embodied.ground_extension import extend_frame, split_row
-from ed_jax.embodied.kitti_frames import discover_frames, load_ground_truth, read_rgb
 from ed_jax.embodied.label_sets import group_codes
 from ed_jax.embodied.plane_choice import nominal_plane
 from ed_jax.embodied.segmenter import LabelFileSegmenter

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from data_pipelines.derived_fields import add_derived_fields
-from data_pipelines.synthetic_render import render_scene
-from data_pipelines.synthetic_scene import (
+from data_pipelines.synthetic.derived_fields import add_derived_fields
+from data_pipelines.synthetic.render import render_scene
+from data_pipelines.synthetic.scene import (
     SceneConfig,
     sample_scene,
     split_config,

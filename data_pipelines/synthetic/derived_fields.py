@@ -1,8 +1,8 @@
 """Fields computed from an example's labels and camera: embodied depth, caption, depth text.
 
 The paper computes them offline, once per image (§4.1); `add_derived_fields` does that when a
-dataset is built, and the input pipeline can call it on the fly instead. `ed_jax.embodied` and
-`ed_jax.text` are imported lazily so that reading a dataset does not load them.
+dataset is built, and the input pipeline can call it on the fly instead. The computation is
+`ed_jax.model_inputs`' (the one place that builds what the network reads).
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+from ed_jax.model_inputs import embodied_depth_and_text, scene_text
 
 DERIVED_KEYS = ("embodied_depth", "caption", "depth_text")
 
@@ -29,28 +31,22 @@ def compute_embodied_depth(
     Returns:
       [H, W] float32 metres, > 0 everywhere.
     """
-    try:
-        from ed_jax.embodied import embodied_depth_stages
-    except ImportError:  # package exports not written yet; the module is the same function
-        from ed_jax.embodied.stages import embodied_depth_stages
-
-    stages = embodied_depth_stages(
-        np.asarray(example["K"]),
-        np.asarray(example["plane_normal"]),
-        np.asarray(example["plane_offset"]),
-        np.asarray(example["labels"]),
-        instances=None if example.get("instances") is None else np.asarray(example["instances"]),
+    return embodied_depth_and_text(
+        example["K"],
+        example["plane_normal"],
+        example["plane_offset"],
+        example["labels"],
+        instances=example.get("instances"),
         max_depth=max_depth,
         fill=fill,
-    )
-    # A copy: the stages share one buffer, and a view would keep all five alive.
-    return np.array(stages.scene, np.float32, copy=True)
+        text=False,
+    )["embodied_depth"]
 
 
 def compute_text_fields(
     example: Mapping[str, Any], embodied_depth: np.ndarray, *, captioner=None
 ) -> dict[str, str]:
-    """Caption and per-object depth sentences of one example.
+    """Caption and per-object depth sentences of one example (`ed_jax.model_inputs`' text).
 
     The object depths come from the embodied depth (available at test time too), never from
     the ground truth.
@@ -64,17 +60,9 @@ def compute_text_fields(
     Returns:
       {"caption": str, "depth_text": the depth sentences joined by spaces, nearest first}.
     """
-    from ed_jax.text import SceneCaptioner, depth_sentences, describe_objects
-
-    labels = np.asarray(example["labels"])
-    instances = example.get("instances")
-    instances = None if instances is None else np.asarray(instances)
-    captioner = captioner or SceneCaptioner()
-    objects = describe_objects(np.asarray(embodied_depth), labels, instances)
-    return {
-        "caption": captioner.caption(labels, instances),
-        "depth_text": " ".join(depth_sentences(objects)),
-    }
+    return scene_text(
+        embodied_depth, example["labels"], example.get("instances"), captioner=captioner
+    )
 
 
 def add_derived_fields(

@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-from data_pipelines.ray_casting import BOX, COS, CX, CY, CZ, HX, HY, HZ, SHAPE, SIN
+from data_pipelines.synthetic.ray_casting import BOX, COS, CX, CY, CZ, HX, HY, HZ, SHAPE, SIN
 
 LABEL_ROAD, LABEL_SIDEWALK, LABEL_PARKING, LABEL_TERRAIN, LABEL_SKY = 7, 8, 9, 22, 23
 LABEL_BUILDING, LABEL_FENCE, LABEL_TRAFFIC_LIGHT, LABEL_VEGETATION = 11, 13, 19, 21

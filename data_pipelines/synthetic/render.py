@@ -17,8 +17,8 @@ import functools
 
 import numpy as np
 
-from data_pipelines import ray_casting, synthetic_shading
-from data_pipelines.synthetic_scene import Scene
+from data_pipelines.synthetic import ray_casting, shading
+from data_pipelines.synthetic.scene import Scene
 
 # Owner codes of pixels that show no primitive.
 OWNER_GROUND = -1
@@ -180,17 +180,17 @@ def _screen_rects(scene: Scene, corners: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _ground_vector(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     g = scene.ground
-    vector = np.zeros(synthetic_shading.GROUND_FIELDS)
-    vector[synthetic_shading.G_COS] = np.cos(g.road_yaw)
-    vector[synthetic_shading.G_SIN] = np.sin(g.road_yaw)
-    vector[synthetic_shading.G_LEFT] = g.road_left
-    vector[synthetic_shading.G_RIGHT] = g.road_right
-    vector[synthetic_shading.G_LANE] = g.lane_width
-    vector[synthetic_shading.G_LANES] = round((g.road_right - g.road_left) / g.lane_width)
-    vector[synthetic_shading.G_PARK_SIDE] = g.parking_side
-    vector[synthetic_shading.G_PARK_W] = g.parking_width
-    vector[synthetic_shading.G_WALK_W] = g.sidewalk_width
-    vector[synthetic_shading.G_GRADE] = g.slope_grade
+    vector = np.zeros(shading.GROUND_FIELDS)
+    vector[shading.G_COS] = np.cos(g.road_yaw)
+    vector[shading.G_SIN] = np.sin(g.road_yaw)
+    vector[shading.G_LEFT] = g.road_left
+    vector[shading.G_RIGHT] = g.road_right
+    vector[shading.G_LANE] = g.lane_width
+    vector[shading.G_LANES] = round((g.road_right - g.road_left) / g.lane_width)
+    vector[shading.G_PARK_SIDE] = g.parking_side
+    vector[shading.G_PARK_W] = g.parking_width
+    vector[shading.G_WALK_W] = g.sidewalk_width
+    vector[shading.G_GRADE] = g.slope_grade
     colors = np.stack([g.road_color, g.sidewalk_color, g.terrain_color]).astype(np.float64)
     return vector, colors
 
@@ -254,7 +254,7 @@ def render_scene(
     shadow = ray_casting.cast_shadows(points, owner, sun, table, shadow_rects, casters)
 
     ground_vector, ground_colors = _ground_vector(scene)
-    image, labels, instances = synthetic_shading.shade(
+    image, labels, instances = shading.shade(
         depth,
         owner,
         on_slope,

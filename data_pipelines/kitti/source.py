@@ -1,48 +1,63 @@
 """KITTI Eigen for training and evaluation: the TFDS ``kitti_eigen`` data set at the model's size.
 
-The trainer reads a prepared ``kitti_eigen`` data set (``data_pipelines/kitti_eigen.py``, built
+The trainer reads a prepared ``kitti_eigen`` data set (``data_pipelines/kitti/eigen.py``, built
 once from the manual download with the derived fields stored) through the grain input pipeline:
 
-    TFDS source ─► KittiExamples (decode, KB crop 352×1216, resize to model.image_size,
-                   text feature attached by example index)
+    TFDS source ─► KittiExamples (decode, model_inputs: KB crop 352×1216 at model.image_size
+                   with its embodied depth; text feature attached by example index)
                 ─► make_input_pipeline (shuffle, horizontal flip that mirrors cx and the
                    plane normal, colour jitter, fixed batches, JSON iterator state)
                 ─► KittiBatches (the keys the train steps read; state checked on resume)
 
 Input size: every frame is cut to the KITTI benchmark (KB) crop, the convention of BTS,
-NeWCRFs and WorDepth, and the crop is resized to ``model.image_size`` (area averaging for the
-image and the dense embodied depth, a mean over the valid points of each cell for the sparse
-ground truth, K rescaled). At the paper's 352×1216 nothing is resized; smaller sizes (the CPU
-presets) see the whole crop at a lower resolution, in training and at evaluation alike, so the
-scale of the scene is the same in both. Evaluation predicts at ``model.image_size``, resizes
+NeWCRFs and WorDepth, and the crop is resized to ``model.image_size`` by
+``ed_jax.model_inputs.model_inputs`` (area averaging for the image, nearest for the labels,
+K rescaled, and the embodied depth computed from the labels at that size); the sparse
+ground truth takes the mean over the valid points of each cell. At the paper's 352×1216
+nothing is resized; smaller sizes (the CPU presets) see the whole crop at a lower
+resolution, in training and at evaluation alike, so the scale of the scene is the same in
+both. Evaluation predicts at ``model.image_size``, resizes
 the prediction back to the KB crop and lets the protocol paste it into the full-resolution
 ground truth (``ed_jax.eval.protocols.prepare_pair``).
 
 Text: as the paper does, the combined text of each example (stored caption and depth sentences,
-switched by TD / DD, ``data_sources.combined_texts``) is encoded once with the frozen text
-encoder and cached (``ed_jax.text.cache_text_features``); examples carry their feature by index.
+switched by TD / DD, ``ed_jax.text.featurizer.combined_texts``) is encoded once with the frozen
+text encoder and cached (``ed_jax.text.cache_text_features``); examples carry their feature by
+index.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import pathlib
+import time
 
 import numpy as np
+import tensorflow_datasets as tfds
 
+from data_pipelines.input_pipeline import make_input_pipeline, normalize_example
+from data_pipelines.kitti.eigen import KittiEigen  # importing it registers the builder
+from ed_jax.cache import cache_key, default_cache_dir
 from ed_jax.errors import InputError
+from ed_jax.eval import crops, protocols
+from ed_jax.eval.metrics import MetricAverager
+from ed_jax.geometry.kb_crop import kb_crop
+from ed_jax.model_inputs import model_inputs
+from ed_jax.text.featurizer import combined_texts
 
 #: Splits of the kitti_eigen builder (the Eigen lists: 23,158 train, 697 test lines).
 KITTI_SPLITS = ("train", "test")
 
 #: Stored field → the builder option (``KittiEigenConfig``) that adds it.
 FIELD_OPTIONS = {
+    "labels": "with_labels=True (the 'with_text' config has it)",
     "embodied_depth": "with_derived=True (with with_labels=True; the 'with_text' config has it)",
     "depth_text": "with_derived=True (with with_labels=True; the 'with_text' config has it)",
     "caption": "captions='captioner' or captions='files' (the 'with_text' config has 'captioner')",
 }
 
-# Encoded features the trainer never reads: left undecoded (a PNG decode each is the main cost).
+# Encoded features a model without embodied depth never reads: left undecoded (a PNG decode
+# each is the main cost).
 _UNUSED_IMAGES = ("labels",)
 # Image-like features skipped when only the texts are read.
 _IMAGE_FEATURES = ("image", "depth", "labels", "embodied_depth")
@@ -54,7 +69,7 @@ def needed_fields(model_config) -> tuple[str, ...]:
     """Stored fields the model reads besides image and depth (ESD, TD, DD switches)."""
     fields = []
     if model_config.use_esd:
-        fields.append("embodied_depth")
+        fields.append("labels")  # the embodied depth is computed from them at the model's size
     if model_config.use_td:
         fields.append("caption")
     if model_config.use_dd:
@@ -80,10 +95,6 @@ def open_builder(data_dir: str, tfds_config: str):
     Raises:
       ValueError: if that data set has not been built there.
     """
-    import tensorflow_datasets as tfds
-
-    import data_pipelines  # noqa: F401  (registers kitti_eigen)
-
     name = f"kitti_eigen/{tfds_config}"
     where = data_dir or "the default TFDS data_dir"
     how = (
@@ -100,8 +111,6 @@ def open_builder(data_dir: str, tfds_config: str):
     # A data set of another version was built by another ed_jax (a custom configuration is
     # even opened at the version on disk): its embodied depth or fields may differ from what
     # this code writes, so it is never read (the release notes say what changed).
-    from data_pipelines.kitti_eigen import KittiEigen
-
     current = str(KittiEigen.VERSION)
     if builder.is_prepared() and str(builder.version) == current:
         return builder
@@ -196,20 +205,17 @@ def load_kitti_split(
       model_config: ``ModelConfig`` (the ESD / TD / DD switches decide the needed fields).
       split: "train" or "test".
       featurizer: the frozen ``TextFeaturizer`` (required for models with text).
-      cache_dir: text-feature cache folder (None: ``data_sources.default_cache_dir()``).
+      cache_dir: text-feature cache folder (None: ``ed_jax.cache.default_cache_dir()``).
 
     Raises:
       ValueError: unknown split, data set not built, a needed field missing (one error naming
         every missing field and the builder option that adds it), or no featurizer for text.
     """
-    import tensorflow_datasets as tfds
-
-    from ed_jax.train.data_sources import cache_key, combined_texts, default_cache_dir
-
     builder = check_dataset(data_config, model_config, (split,))
     label = f"kitti_eigen/{data_config.tfds_config}"
     fields = tuple(builder.info.features.keys())
-    skip = {k: tfds.decode.SkipDecoding() for k in _UNUSED_IMAGES if k in fields}
+    unused = () if model_config.use_esd else _UNUSED_IMAGES
+    skip = {k: tfds.decode.SkipDecoding() for k in unused if k in fields}
     source = builder.as_data_source(split=split, decoders=skip or None)
     if len(source) < 1:
         raise InputError(f"split {split!r} of {label} holds no examples")
@@ -296,64 +302,51 @@ def resize_sparse_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.where(count > 0, total / np.maximum(count, 1), 0).astype(np.float32)
 
 
-def model_input(example: dict, image_size: tuple[int, int]) -> dict:
-    """One normalised KITTI example → KB crop resized to ``image_size``.
+def model_input(example: dict, model_config) -> dict:
+    """One normalised KITTI example → the model's inputs (KB crop at the model's size).
+
+    The image, K, labels and embodied depth come from `ed_jax.model_inputs.model_inputs`
+    (what evaluation and `predict` call too): the embodied depth is computed from the labels
+    at the model's resolution, not downsampled from the builder's full-resolution one.
 
     Args:
       example: ``normalize_example`` output with image uint8 [H, W, 3], depth [H, W] metres,
-        K [3, 3], plane_normal [3], plane_offset [] and optionally embodied_depth [H, W].
-      image_size: (h, w) of the model.
+        K [3, 3], plane_normal [3], plane_offset [] and, for models that read embodied depth,
+        labels [H, W] (Cityscapes ids).
+      model_config: the run's `ModelConfig` (``image_size`` (h, w), switches, ``max_depth``).
 
     Returns:
       {"image": uint8 [h, w, 3], "depth": float32 [h, w] metres (0 = invalid),
-      "embodied_depth": float32 [h, w] metres (0 when not stored), "K" [3, 3] of the resized
-      crop, "plane_normal" [3], "plane_offset" []}.
+      "embodied_depth": float32 [h, w] metres (0 when the model does not read it), "K" [3, 3]
+      of the resized crop, "plane_normal" [3], "plane_offset" []}.
     """
-    import cv2
-
-    from data_pipelines import augment
-
-    keep = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_offset")
-    example = augment.kb_crop({k: example[k] for k in keep if k in example})
-    crop_hw = example["image"].shape[:2]
-    h, w = image_size
-    out = {
+    h, w = model_config.image_size
+    labels = example.get("labels") if model_config.use_esd else None
+    # Text comes from the builder's stored caption and depth sentences (encoded once per
+    # example), so only the embodied depth is computed here.
+    config = dataclasses.replace(model_config, use_td=False, use_dd=False)
+    if labels is None:
+        config = dataclasses.replace(config, use_esd=False)
+    inputs = model_inputs(
+        example["image"],
+        example["K"],
+        example["plane_normal"],
+        example["plane_offset"],
+        labels,
+        config,
+        crop="kb",
+    )
+    depth = kb_crop(np.asarray(example["depth"], np.float32))
+    if depth.shape != (h, w):
+        depth = resize_sparse_depth(depth, (h, w))
+    return {
+        "image": inputs["image"],
+        "depth": np.ascontiguousarray(depth, np.float32),
+        "embodied_depth": inputs["embodied_depth"],
+        "K": inputs["K"],
         "plane_normal": np.asarray(example["plane_normal"], np.float32),
         "plane_offset": np.asarray(example["plane_offset"], np.float32),
     }
-    embodied = example.get("embodied_depth")
-    if embodied is None:  # the model does not read it (checked up front); the steps want a key
-        embodied = np.zeros(crop_hw, np.float32)
-    if tuple(crop_hw) == (h, w):
-        out.update(
-            image=np.ascontiguousarray(example["image"]),
-            depth=np.ascontiguousarray(example["depth"], np.float32),
-            embodied_depth=np.ascontiguousarray(embodied, np.float32),
-            K=np.asarray(example["K"], np.float32),
-        )
-        return out
-    out["image"] = cv2.resize(example["image"], (w, h), interpolation=cv2.INTER_AREA)
-    out["depth"] = resize_sparse_depth(example["depth"], (h, w))
-    # The embodied depth is dense (> 0 everywhere), so area averaging is exact on average.
-    out["embodied_depth"] = cv2.resize(
-        np.asarray(embodied, np.float32), (w, h), interpolation=cv2.INTER_AREA
-    )
-    out["K"] = _resize_intrinsics(example["K"], tuple(crop_hw), (h, w))
-    return out
-
-
-def _resize_intrinsics(K, src_hw, dst_hw) -> np.ndarray:
-    """NumPy twin of ``ed_jax.geometry.resize_intrinsics`` (integer pixel centres).
-
-    The data threads stay off the JAX runtime (which would place every K on the accelerator).
-    """
-    K = np.array(K, np.float64)
-    sy, sx = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
-    K[0, :2] *= sx
-    K[1, :2] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K.astype(np.float32)
 
 
 class KittiExamples:
@@ -364,21 +357,22 @@ class KittiExamples:
     ``depth_full`` [H, W] (the uncropped ground truth the protocols score against).
     """
 
-    def __init__(self, split: KittiSplit, image_size, *, full_depth: bool = False):
+    def __init__(self, split: KittiSplit, model_config, *, full_depth: bool = False):
         self.split = split
-        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.model_config = model_config
         self.full_depth = full_depth
+        # Label maps are decoded only for models that compute an embodied depth from them.
+        self._skip = () if model_config.use_esd else ("labels",)
 
     def __len__(self) -> int:
         return len(self.split)
 
     def __getitem__(self, index: int) -> dict:
-        from data_pipelines.input_pipeline import normalize_example
 
         index = int(index)
         raw = self.split.source[index]
-        example = normalize_example({k: v for k, v in raw.items() if k not in _UNUSED_IMAGES})
-        out = model_input(example, self.image_size)
+        example = normalize_example({k: v for k, v in raw.items() if k not in self._skip})
+        out = model_input(example, self.model_config)
         if self.split.text_features is not None:
             out["text_feature"] = np.asarray(self.split.text_features[index], np.float32)
         if self.full_depth:
@@ -436,7 +430,7 @@ class KittiBatches:
 def make_train_batches(
     split: KittiSplit,
     *,
-    image_size,
+    model_config,
     batch_size: int,
     seed: int,
     shard_index: int = 0,
@@ -447,7 +441,7 @@ def make_train_batches(
 
     Args:
       split: from :func:`load_kitti_split`.
-      image_size: (h, w) of the model.
+      model_config: the run's `ModelConfig` (input size, switches).
       batch_size: examples per batch on this process.
       seed: shuffling and augmentation seed.
       shard_index, shard_count: this process's share (multi-host).
@@ -457,14 +451,12 @@ def make_train_batches(
       :class:`KittiBatches` yielding {"image": float32 [B, h, w, 3] in [0, 1],
       "depth", "embodied_depth": float32 [B, h, w] metres, "text_feature": [B, F] (text models)}.
     """
-    from data_pipelines.input_pipeline import make_input_pipeline
-
     if batch_size > len(split) // shard_count:
         raise InputError(
             f"batch_size {batch_size} exceeds the {len(split) // shard_count} training examples "
             f"of {split.name} on this process"
         )
-    examples = KittiExamples(split, image_size)
+    examples = KittiExamples(split, model_config)
     pipeline = make_input_pipeline(
         examples,
         batch_size=batch_size,
@@ -498,3 +490,125 @@ def scored_indices(split: KittiSplit) -> tuple[list[int], str]:
         return annotated, "annotated"
     kinds = sorted({s for s in split.depth_sources if s != "none"})
     return [i for i, s in enumerate(split.depth_sources) if s != "none"], "+".join(kinds)
+
+
+def evaluate_kitti(run, state, split: KittiSplit, *, figure_examples: int = 0):
+    """Scores the image branch on a KITTI split with the run's protocol.
+
+    Each scored frame (:func:`scored_indices`) is cut to the KB crop
+    and resized to ``model.image_size`` as in training; the prediction [h, w] is resized
+    bilinearly back to the 352×1216 crop, and the protocol pastes it into the full-resolution
+    ground truth (Garg "full" variant) or cuts the ground truth to the crop ("kb" variant).
+
+    Args:
+      run, state: the trained run.
+      split: a ``KittiSplit`` (:func:`load_kitti`).
+      figure_examples: how many of the first scored frames to return for figures.
+
+    Returns:
+      (result dict with dataset, protocol, num_images, metrics, ground_truth and input,
+      figure arrays {image uint8, depth, embodied_depth [k, h, w] (+ text_feature)},
+      figure predictions [k, h, w] metres).
+    """
+    config = run.config
+    protocol = protocols.get_protocol(config.data.eval_protocol)
+    indices, gt_kind = scored_indices(split)
+    if not indices:
+        raise InputError(f"{split.name} has no frame with ground truth to score")
+    examples = KittiExamples(split, config.model, full_depth=True)
+    batch_size = min(8, len(indices))
+    predictor = run.predictor(batch_size)
+    keys = ["image", "depth", "embodied_depth"] + (
+        ["text_feature"] if config.model.uses_text else []
+    )
+    averager = MetricAverager()
+    figure_arrays: dict[str, list] = {k: [] for k in keys}
+    figure_preds = []
+    for start in range(0, len(indices), batch_size):
+        items = [examples[i] for i in indices[start : start + batch_size]]
+        arrays = {k: np.stack([item[k] for item in items]) for k in keys}
+        preds = predictor.image_depth(state, arrays)  # [b, h, w] metres
+        kb_preds = [protocols.resize_depth(p, *crops.KB_CROP_HW) for p in preds]
+        protocols.evaluate_batch(
+            protocol, kb_preds, [item["depth_full"] for item in items], averager
+        )
+        for i in range(min(len(items), figure_examples - len(figure_preds))):
+            for k in keys:
+                figure_arrays[k].append(arrays[k][i])
+            figure_preds.append(preds[i])
+    result = {
+        "dataset": "kitti_eigen",
+        "tfds_split": split.name,
+        "protocol": protocol.describe(),
+        "num_images": averager.count,
+        "metrics": averager.result(),
+        "ground_truth": {
+            "source": gt_kind,
+            "scored": len(indices),
+            "not_scored": len(split) - len(indices),
+            "resolution": "full (prediction resized to the KB crop, pasted into the frame)",
+        },
+        "input": {
+            "image_size": list(config.model.image_size),
+            "crop": "kb (bottom 352 rows, centred 1216 columns)",
+            "resize": "none"
+            if tuple(config.model.image_size) == crops.KB_CROP_HW
+            else "KB crop resized to image_size (cv2.INTER_AREA)",
+        },
+    }
+    if not figure_preds:
+        return result, {}, np.zeros((0, *config.model.image_size), np.float32)
+    return result, {k: np.stack(v) for k, v in figure_arrays.items()}, np.stack(figure_preds)
+
+
+class KittiSource:
+    """A prepared ``kitti_eigen`` TFDS data set as a run's data source.
+
+    Training streams augmented batches through the grain pipeline, sharded over processes;
+    evaluation scores the annotated frames of a split with ``data.eval_protocol``.
+
+    Args:
+      config: the run's `ExperimentConfig` (``data.data_dir``, ``data.tfds_config``).
+    """
+
+    eval_splits = ("test",)
+
+    def __init__(self, config):
+        self.config = config
+        # open_builder reads no other version, so this needs no second look at the data set.
+        self.version = f"kitti_eigen/{config.data.tfds_config}:{KittiEigen.VERSION}"
+
+    def check(self, splits) -> None:
+        check_dataset(self.config.data, self.config.model, tuple(splits))
+
+    def split(self, split: str, featurizer) -> KittiSplit:
+        """``split`` of the configured data set with its text features."""
+        return load_kitti_split(
+            self.config.data,
+            self.config.model,
+            split,
+            featurizer=featurizer,
+            cache_dir=self.config.data.cache_dir or None,
+        )
+
+    def train_batches(self, featurizer, *, batch_size, shard_index=0, shard_count=1, log=print):
+        began = time.perf_counter()
+        train = self.split("train", featurizer)
+        batches = make_train_batches(
+            train,
+            model_config=self.config.model,
+            batch_size=batch_size,
+            seed=self.config.seed,
+            shard_index=shard_index,
+            shard_count=shard_count,
+        )
+        log(
+            f"data: {len(train)} training examples of {train.name} ready in "
+            f"{time.perf_counter() - began:.1f} s"
+        )
+        return batches
+
+    def evaluate(self, run, state, split, featurizer, *, figure_examples: int = 0):
+        return evaluate_kitti(
+            run, state, self.split(split, featurizer), figure_examples=figure_examples
+        )

@@ -7,7 +7,7 @@
     source = builder.as_data_source(split="test")
 
 The manual folder is described in `MANUAL_DOWNLOAD_INSTRUCTIONS` (and checked by
-`python -m data_pipelines.kitti_validate --root KITTI_ROOT`). Every example holds the image,
+`python -m data_pipelines.kitti.validate --root KITTI_ROOT`). Every example holds the image,
 the depth (annotated ground truth; where a frame has none, the projected raw scan, see
 `depth_source`), the camera K of image_02 from the per-date calibration and a nominal ground
 plane (camera 1.65 m above a level road, moved into image_02's frame), and optionally label
@@ -26,14 +26,23 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
-from data_pipelines.kitti_layout import (
+from data_pipelines.kitti.layout import (
     DEPTH_SOURCES,
     SPLIT_FILES,
     KittiLayout,
     packaged_split_file,
     read_split_file,
 )
+from ed_jax.embodied.segmenter import make_segmenter, read_label_png
 from ed_jax.errors import InputError
+from ed_jax.geometry import (
+    plane_from_height_pitch_roll,
+    project_velodyne,
+    read_kitti_raw_calibration,
+    read_velodyne_bin,
+    translate_plane,
+)
+from ed_jax.model_inputs import embodied_depth_and_text
 
 MANUAL_DOWNLOAD_INSTRUCTIONS = """
 KITTI cannot be downloaded automatically (registration at https://www.cvlibs.net/datasets/kitti/
@@ -51,7 +60,7 @@ and the CC BY-NC-SA 3.0 licence). Download and unzip into one folder, <root>:
      image>, captions as <root>/captions/<image path with .txt> (one caption a file, the
      format of the published ExpansionNet-v2 captions for KITTI).
 
-Then check the folder with `python -m data_pipelines.kitti_validate --root <root>` and pass it
+Then check the folder with `python -m data_pipelines.kitti.validate --root <root>` and pass it
 as the manual_dir: tfds.download.DownloadConfig(manual_dir="<root>").
 """
 
@@ -191,12 +200,6 @@ class KittiFrameReader:
     def camera(self, entry) -> tuple[np.ndarray, np.ndarray, float, object]:
         """(K [3, 3], plane normal [3], plane offset, calibration) of image_02 on that date."""
         if entry.date not in self._calibrations:
-            from ed_jax.geometry import (
-                plane_from_height_pitch_roll,
-                read_kitti_raw_calibration,
-                translate_plane,
-            )
-
             directory = self.layout.calibration_dir(entry)
             if not (directory / "calib_cam_to_cam.txt").is_file():
                 raise InputError(
@@ -221,7 +224,7 @@ class KittiFrameReader:
         if not image_path.is_file():
             raise InputError(
                 f"image {image_path} listed in the split is missing; run "
-                f"`python -m data_pipelines.kitti_validate --root {self.layout.root}`"
+                f"`python -m data_pipelines.kitti.validate --root {self.layout.root}`"
             )
         image_bytes = image_path.read_bytes()
         image = cv2.imdecode(np.frombuffer(image_bytes, np.uint8), cv2.IMREAD_COLOR)
@@ -233,8 +236,6 @@ class KittiFrameReader:
         if kind in ("annotated", "velodyne_raw"):
             depth_png = depth_path.read_bytes()
         elif kind == "velodyne_projected":
-            from ed_jax.geometry import project_velodyne, read_velodyne_bin
-
             depth = project_velodyne(
                 read_velodyne_bin(depth_path), calibration.velo_to_image, height, width
             )
@@ -261,11 +262,11 @@ class KittiFrameReader:
                 )
             out["labels"] = encode_png(labels)
         if self.config.with_derived or self.config.captions == "captioner":
-            from data_pipelines.derived_fields import compute_embodied_depth, compute_text_fields
-
-            example = {"K": K, "plane_normal": normal, "plane_offset": offset, "labels": labels}
-            embodied = compute_embodied_depth(example, max_depth=self.config.max_depth)
-            text = compute_text_fields(example, embodied)
+            # The same computation as every model input (ed_jax.model_inputs).
+            text = embodied_depth_and_text(
+                K, normal, offset, labels, max_depth=self.config.max_depth
+            )
+            embodied = text["embodied_depth"]
             if self.config.with_derived:
                 out["embodied_depth"] = encode_depth_png(embodied)
                 out["depth_text"] = text["depth_text"]
@@ -283,8 +284,6 @@ class KittiFrameReader:
     def labels(self, entry, image_rgb: np.ndarray) -> np.ndarray:
         path = self.layout.labels(entry)
         if path is not None:
-            from ed_jax.embodied.segmenter import read_label_png
-
             return read_label_png(path)
         if self.config.segmenter is None:
             raise InputError(
@@ -292,8 +291,6 @@ class KittiFrameReader:
                 "segmenter configured (segmenter='onnx:PATH')"
             )
         if self._segmenter is None:
-            from ed_jax.embodied.segmenter import make_segmenter
-
             self._segmenter = make_segmenter(self.config.segmenter)
         return self._segmenter.segment(np.ascontiguousarray(image_rgb))
 

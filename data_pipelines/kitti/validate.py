@@ -1,6 +1,6 @@
 """Checks a KITTI manual-download folder against the Eigen split lists.
 
-    python -m data_pipelines.kitti_validate --root /data/kitti [--split test] [--list 5]
+    python -m data_pipelines.kitti.validate --root /data/kitti [--split test] [--list 5]
 
 Reports, per split, how many listed images, calibrations and ground-truth maps are present or
 missing (with the first few paths), which drives or dates are present but in no list, and the
@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 import pathlib
 
-from data_pipelines.kitti_layout import (
+from data_pipelines.kitti.layout import (
     ANNOTATED_DEPTH_URL,
     SPLIT_FILES,
     KittiLayout,
@@ -61,7 +61,7 @@ def validate(root, split_files: dict | None = None) -> ValidationReport:
     """Compares the folder `root` with the split lists.
 
     Args:
-      root: the manual-download folder (see `data_pipelines.kitti_layout`).
+      root: the manual-download folder (see `data_pipelines.kitti.layout`).
       split_files: split name → list file (default: the shipped Eigen train and test lists).
 
     Returns:

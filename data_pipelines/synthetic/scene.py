@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ed_jax.errors import InputError
+from ed_jax.geometry.intrinsics import resize_intrinsics
 
 # Cityscapes label ids (the `labelIds` of cityscapesScripts).
 LABEL_GROUND = 6
@@ -213,19 +214,11 @@ class Scene:
 def kitti_intrinsics(image_size: tuple[int, int]) -> np.ndarray:
     """[3, 3] float64 KITTI image_02 intrinsics resized to `image_size` = (H, W).
 
-    Same rule as `ed_jax.geometry.resize_intrinsics` (integer pixel centres:
-    c' = (c + 0.5)·s − 0.5), computed in float64 so that the ground truth stays exact.
+    Computed in float64 (`resize_intrinsics` keeps a NumPy K's dtype), so that the ground
+    truth stays exact.
     """
-    height, width = image_size
-    scale_y = height / KITTI_IMAGE_SIZE[0]
-    scale_x = width / KITTI_IMAGE_SIZE[1]
-    return np.array(
-        [
-            [KITTI_FX * scale_x, 0.0, (KITTI_CX + 0.5) * scale_x - 0.5],
-            [0.0, KITTI_FY * scale_y, (KITTI_CY + 0.5) * scale_y - 0.5],
-            [0.0, 0.0, 1.0],
-        ]
-    )
+    K = np.array([[KITTI_FX, 0.0, KITTI_CX], [0.0, KITTI_FY, KITTI_CY], [0.0, 0.0, 1.0]])
+    return resize_intrinsics(K, KITTI_IMAGE_SIZE, tuple(image_size))
 
 
 def camera_rotation(pitch: float, roll: float) -> np.ndarray:
@@ -334,7 +327,7 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
       config: the split's scene distribution.
 
     Returns:
-      A Scene; render it with `data_pipelines.synthetic_render.render_scene`.
+      A Scene; render it with `data_pipelines.synthetic.render.render_scene`.
     """
     height = _uniform_from_ranges(rng, config.camera_height_ranges)
     pitch = math.radians(_uniform_from_ranges(rng, config.camera_pitch_ranges_deg))

@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
-from data_pipelines.synthetic_examples import generate_example
-from data_pipelines.synthetic_scene import SPLITS, SceneConfig
+from data_pipelines.synthetic.examples import generate_example
+from data_pipelines.synthetic.scene import SPLITS, SceneConfig
 from ed_jax.errors import InputError
 
 

@@ -1,0 +1,1 @@
+"""The built-in synthetic roads: scenes, ray casting, rendering, the TFDS builder, the source."""

@@ -1,0 +1,111 @@
+"""Text features of examples: T_combined per example, encoded once by a frozen text encoder.
+
+The paper encodes each image's combined text (caption and/or depth sentences, by the
+Table 6 switches TD and DD) once with a frozen CLIP text encoder. `TextFeaturizer` holds
+that encoder and its tokenizer; `add_text_features` encodes a split's texts and caches the
+features in an ``.npz`` keyed by what determines them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+from flax import nnx
+
+from ed_jax.cache import cache_key, default_cache_dir
+from ed_jax.text.combined_text import combine_text, split_sentences
+from ed_jax.text.text_features import build_text_encoder, cache_text_features
+from ed_jax.train.model_init import init_module
+
+
+def combined_texts(arrays: dict, *, use_caption: bool, use_depth: bool, tokenizer) -> list[str]:
+    """T_combined per example (ablation switches TD = caption, DD = depth sentences)."""
+    texts = []
+    for caption, depth_text in zip(arrays["caption"], arrays["depth_text"], strict=True):
+        texts.append(
+            combine_text(
+                str(caption),
+                split_sentences(str(depth_text)),
+                use_caption=use_caption,
+                use_depth=use_depth,
+                tokenizer=tokenizer,
+            )
+        )
+    return texts
+
+
+@dataclasses.dataclass
+class TextFeaturizer:
+    """A frozen text encoder + tokenizer that turns example texts into cached features."""
+
+    settings: object  # ed_jax.text.TextEncoderSettings
+    seed: int = 0
+
+    def __post_init__(self):
+        # Random-initialised encoders are built in one compiled program (see model_init).
+        if self.settings.weights is None:
+            holder = {}
+
+            def build():
+                encoder, tokenizer = build_text_encoder(self.settings, rngs=nnx.Rngs(self.seed))
+                holder["tokenizer"] = tokenizer
+                return encoder
+
+            self.encoder = init_module(build)
+            self.tokenizer = holder["tokenizer"]
+        else:
+            self.encoder, self.tokenizer = build_text_encoder(
+                self.settings, rngs=nnx.Rngs(self.seed)
+            )
+
+    def features(self, keys, texts, cache_path) -> np.ndarray:
+        """[N, F] float32 features of ``texts`` (loaded from ``cache_path`` when it matches)."""
+        cache = cache_text_features(
+            cache_path,
+            list(keys),
+            list(texts),
+            self.encoder,
+            self.tokenizer,
+            batch_size=self.settings.batch_size,
+        )
+        return np.asarray(cache.features, np.float32)
+
+
+def add_text_features(
+    arrays: dict,
+    *,
+    split: str,
+    featurizer: TextFeaturizer | None,
+    use_caption: bool,
+    use_depth: bool,
+    cache_dir: str | pathlib.Path | None = None,
+) -> dict:
+    """``arrays`` plus ``text`` ([N] str) and ``text_feature`` [N, F] (models with text only)."""
+    out = dict(arrays)
+    if featurizer is None:
+        return out
+    texts = combined_texts(
+        arrays, use_caption=use_caption, use_depth=use_depth, tokenizer=featurizer.tokenizer
+    )
+    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
+    name = cache_key(
+        {
+            "split": split,
+            "texts": texts[:3],
+            "n": len(texts),
+            "td": use_caption,
+            "dd": use_depth,
+            "preset": featurizer.settings.preset,
+        }
+    )
+    keys = [f"{split}/{i}" for i in range(len(texts))]
+    out["text"] = np.asarray(texts, dtype=str)
+    out["text_feature"] = featurizer.features(keys, texts, cache_dir / f"text_{name}.npz")
+    return out
+
+
+def make_featurizer(config) -> TextFeaturizer | None:
+    """The frozen text encoder of an ``ExperimentConfig`` (None for models without text)."""
+    return TextFeaturizer(config.text, seed=config.seed) if config.model.uses_text else None
