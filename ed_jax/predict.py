@@ -1,14 +1,17 @@
-"""Metric depth for one image from a trained run, with the inputs built as in training.
+"""Metric depth for your own images from a trained run, with the inputs built as in training.
 
-`predict_depth` reads the camera (a JSON camera file, a KITTI object calibration file or a
-KITTI raw date folder), the labels (a label PNG or a segmenter), restores the run's newest
-checkpoint, builds the model inputs with `ed_jax.model_inputs.model_inputs` (the same
-function training and evaluation use; the KB crop first for a run trained on KITTI Eigen),
-and resizes the prediction back to the image (pixels outside the KB crop are 0, invalid).
+`DepthEstimator` (``from ed_jax import DepthEstimator``) holds a restored run and predicts
+images given as arrays with their camera; `predict_depth` does one image file. Both read the
+camera (a CameraSpec / JSON camera file, a KITTI calibration), take the labels (a label map or
+a segmenter: the bundled ESPNetv2 by default), build the model inputs with
+`ed_jax.model_inputs.model_inputs` (the function training and evaluation use; the KB crop
+first for a run trained on KITTI Eigen), and resize the prediction back to the image (pixels
+outside the KB crop are 0, invalid).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import cv2
@@ -18,7 +21,7 @@ from matplotlib.figure import Figure
 
 from ed_jax import geometry
 from ed_jax.embodied.plane_choice import nominal_plane
-from ed_jax.embodied.segmenter import OnnxSegmenter, read_label_png
+from ed_jax.embodied.segmenter import make_segmenter, read_label_png
 from ed_jax.errors import InputError
 from ed_jax.eval.inference import Predictor
 from ed_jax.experiment.trained import load_trained
@@ -26,6 +29,9 @@ from ed_jax.geometry.kb_crop import KB_CROP_HW, uncrop_kb
 from ed_jax.model_inputs import model_inputs
 from ed_jax.text.featurizer import make_featurizer
 from ed_jax.text.text_features import encode_texts
+
+#: Segmenters built so far, by spec (an ONNX session costs ~0.1 s to create).
+_SEGMENTERS: dict = {}
 
 
 def read_camera(path: pathlib.Path, camera_height: float):
@@ -46,37 +52,22 @@ def read_camera(path: pathlib.Path, camera_height: float):
     return np.asarray(calib.K), np.asarray(n), float(h), calib.image_size
 
 
-def read_labels(rgb: np.ndarray, *, labels=None, segmenter: str | None = None) -> np.ndarray:
-    """Cityscapes label ids [H, W] of ``rgb``: a label PNG, or an ``onnx:PATH`` segmenter."""
-    if labels:
-        out = read_label_png(labels)
-    elif segmenter:
-        if not segmenter.startswith("onnx:"):
-            raise InputError(f"--segmenter must be onnx:PATH, got {segmenter!r}")
-        out = OnnxSegmenter(segmenter[len("onnx:") :]).segment(rgb)
-    else:
-        raise InputError("give --labels PNG or --segmenter onnx:PATH")
-    if out.shape != rgb.shape[:2]:
-        raise InputError(f"labels shape {out.shape} differs from the image's {rgb.shape[:2]}")
-    return out
-
-
-def crop_for(config) -> str:
-    """The crop a run's model saw in training: "kb" for KITTI Eigen, else "none"."""
-    return "kb" if config.data.dataset == "kitti_eigen" else "none"
+def image_segmenter(spec: str = "espnetv2"):
+    """The segmenter of ``spec`` (``"espnetv2"`` or ``"onnx:PATH"``), built once per spec."""
+    if spec != "espnetv2" and not str(spec).startswith("onnx:"):
+        raise InputError(f"--segmenter must be espnetv2 or onnx:PATH, got {spec!r}")
+    if spec not in _SEGMENTERS:
+        _SEGMENTERS[spec] = make_segmenter(spec)
+    return _SEGMENTERS[spec]
 
 
 def read_frame(
-    image, camera, *, labels=None, segmenter: str | None = None, camera_height: float = 1.65
+    image, camera, *, labels=None, segmenter: str = "espnetv2", camera_height: float = 1.65
 ) -> dict:
-    """An image file with its camera and labels, every input checked.
+    """An image file with its camera and labels, every input checked (see :func:`make_frame`).
 
     Args:
       image, camera, labels, segmenter, camera_height: as in :func:`predict_depth`.
-
-    Returns:
-      {"rgb": uint8 [H, W, 3], "K": [3, 3] of that image, "plane_normal": [3],
-      "plane_offset": metres, "labels": uint8 [H, W] Cityscapes ids}.
     """
     if not camera_height > 0:
         raise InputError(f"camera height must be > 0, got {camera_height}")
@@ -84,11 +75,49 @@ def read_frame(
     if bgr is None:
         raise InputError(f"--image {str(image)!r} is not a readable image")
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    K, normal, offset, camera_hw = read_camera(pathlib.Path(camera), camera_height)
-    if camera_hw is not None and tuple(camera_hw) != rgb.shape[:2]:
-        K = np.asarray(geometry.resize_intrinsics(np.asarray(K), tuple(camera_hw), rgb.shape[:2]))
-    label_map = read_labels(rgb, labels=labels, segmenter=segmenter)
-    return {"rgb": rgb, "K": K, "plane_normal": normal, "plane_offset": offset, "labels": label_map}
+    return make_frame(
+        rgb,
+        camera,
+        labels=None if not labels else read_label_png(labels),
+        segmenter=segmenter,
+        camera_height=camera_height,
+    )
+
+
+def make_frame(
+    rgb: np.ndarray, camera, *, labels=None, segmenter: str = "espnetv2", camera_height=1.65
+) -> dict:
+    """An image array with its camera and labels (segmented when not given), checked.
+
+    Args:
+      rgb: uint8 [H, W, 3].
+      camera: see :func:`camera_of`; its intrinsics are resized to the image when the camera
+        states another image size.
+      labels: uint8 [H, W] Cityscapes ids, or None to run ``segmenter``.
+      segmenter: ``"espnetv2"`` or ``"onnx:PATH"``.
+      camera_height: metres, for KITTI calibrations.
+
+    Returns:
+      {"rgb": uint8 [H, W, 3], "K": [3, 3] of that image, "plane_normal": [3],
+      "plane_offset": metres, "labels": uint8 [H, W] Cityscapes ids}.
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise InputError(f"rgb must be uint8 [H, W, 3], got {rgb.dtype} {rgb.shape}")
+    hw = rgb.shape[:2]
+    K, normal, offset, camera_hw = camera_of(camera, camera_height)
+    if camera_hw is not None and tuple(camera_hw) != hw:
+        K = np.asarray(geometry.resize_intrinsics(np.asarray(K), tuple(camera_hw), hw))
+    if labels is None:
+        labels = image_segmenter(segmenter).segment(rgb)
+    if np.shape(labels) != hw:
+        raise InputError(f"labels shape {np.shape(labels)} differs from the image's {hw}")
+    return {"rgb": rgb, "K": K, "plane_normal": normal, "plane_offset": offset, "labels": labels}
+
+
+def crop_for(config) -> str:
+    """The crop a run's model saw in training: "kb" for KITTI Eigen, else "none"."""
+    return "kb" if config.data.dataset == "kitti_eigen" else "none"
 
 
 def frame_inputs(frame: dict, config, *, tokenizer=None) -> dict:
@@ -111,23 +140,155 @@ def frame_inputs(frame: dict, config, *, tokenizer=None) -> dict:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """One image's prediction at the image's own size.
+
+    Attributes:
+      depth: float32 [H, W] metres (0 = invalid: outside the KB crop of a KITTI-trained run).
+      std: float32 [H, W] metres, the uncertainty map (std over latent samples).
+      embodied_depth: float32 [H, W] metres, the network's embodied-depth input (nearest).
+      inputs: the model inputs (`ed_jax.model_inputs.model_inputs`), text included.
+    """
+
+    depth: np.ndarray
+    std: np.ndarray
+    embodied_depth: np.ndarray
+    inputs: dict
+
+
+class DepthEstimator:
+    """A trained run as a predictor of metric depth for your own images.
+
+        est = DepthEstimator.from_checkpoint("runs/demo/row5")
+        out = est.predict(rgb, camera)  # out.depth [H, W] m, out.std, out.embodied_depth
+
+    ``rgb`` is uint8 [H, W, 3] or a batch [B, H, W, 3] (then a list of predictions);
+    ``camera`` a `ed_jax.geometry.CameraSpec` (a camera JSON file), a `KittiCalibration`
+    (the camera ``camera_height`` metres above a level road) or a path to either. Labels
+    come from ``labels`` ([H, W] or [B, H, W] Cityscapes ids) or the segmenter. The model's
+    programs compile once per batch size (the first call of a size says so on ``log``).
+
+    Args:
+      run, state, config: a restored run (`ed_jax.experiment.trained.load_trained`).
+      segmenter: ``"espnetv2"`` (the bundled model) or ``"onnx:PATH"``.
+      batch_size: images per compiled call.
+      log: where progress lines go (None: silent).
+    """
+
+    def __init__(self, run, state, config, *, segmenter="espnetv2", batch_size=1, log=print):
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise InputError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        self.run, self.state, self.config = run, state, config
+        self.segmenter = segmenter
+        self.batch_size = batch_size
+        self.log = log or (lambda *_: None)
+        self.featurizer = make_featurizer(config)
+        self.predictor = Predictor(run.graphdef, batch_size=batch_size)
+        self.crop = crop_for(config)
+        self._compiled = False
+
+    @classmethod
+    def from_checkpoint(cls, workdir, **kwargs) -> DepthEstimator:
+        """The newest checkpoint of a training work directory (``config.json``, checkpoints/)."""
+        return cls(*load_trained(pathlib.Path(workdir)), **kwargs)
+
+    def frame(self, rgb: np.ndarray, camera, *, labels=None, camera_height=1.65) -> dict:
+        """:func:`make_frame` with this estimator's segmenter."""
+        return make_frame(
+            rgb, camera, labels=labels, segmenter=self.segmenter, camera_height=camera_height
+        )
+
+    def predict(self, rgb, camera, *, labels=None, camera_height: float = 1.65):
+        """Depth of one image [H, W, 3] (a `Prediction`) or of a batch [B, H, W, 3] (a list)."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim == 4:
+            labels = [None] * len(rgb) if labels is None else list(labels)
+            frames = [
+                self.frame(image, camera, labels=lab, camera_height=camera_height)
+                for image, lab in zip(rgb, labels, strict=True)
+            ]
+            return self.predict_frames(frames)
+        return self.predict_frames(
+            [self.frame(rgb, camera, labels=labels, camera_height=camera_height)]
+        )[0]
+
+    def predict_frames(self, frames: list[dict]) -> list[Prediction]:
+        """Predictions of :func:`make_frame` frames (any sizes; ``batch_size`` per call)."""
+        tokenizer = None if self.featurizer is None else self.featurizer.tokenizer
+        inputs = [frame_inputs(frame, self.config, tokenizer=tokenizer) for frame in frames]
+        arrays = {
+            "image": np.stack([x["image"] for x in inputs]),
+            "embodied_depth": np.stack([x["embodied_depth"] for x in inputs]),
+        }
+        if self.featurizer is not None:
+            arrays["text_feature"] = encode_texts(
+                self.featurizer.encoder,
+                self.featurizer.tokenizer,
+                [x["text"] for x in inputs],
+                batch_size=self.batch_size,
+            )
+        if not self._compiled:
+            h, w = self.config.model.image_size
+            self.log(f"compiling the model for batches of {self.batch_size} at {h}x{w} ...")
+            self._compiled = True
+        depth = self.predictor.image_depth(self.state, arrays)
+        key = jax.random.key(0)
+        _, std = self.predictor.uncertainty(
+            self.state, arrays, key, self.config.uncertainty_samples
+        )
+        return [
+            self._at_image_size(frame, item, d, s)
+            for frame, item, d, s in zip(frames, inputs, depth, std, strict=True)
+        ]
+
+    def _at_image_size(self, frame, inputs, depth, std) -> Prediction:
+        height0, width0 = frame["rgb"].shape[:2]
+        target_hw = KB_CROP_HW if self.crop == "kb" else (height0, width0)
+        size = target_hw[::-1]
+        depth = cv2.resize(depth, size, interpolation=cv2.INTER_LINEAR)
+        std = cv2.resize(std, size, interpolation=cv2.INTER_LINEAR)
+        embodied = cv2.resize(inputs["embodied_depth"], size, interpolation=cv2.INTER_NEAREST)
+        if self.crop == "kb":
+            depth, std, embodied = (uncrop_kb(a, (height0, width0)) for a in (depth, std, embodied))
+        return Prediction(depth=depth, std=std, embodied_depth=embodied, inputs=inputs)
+
+
+def camera_of(camera, camera_height: float = 1.65):
+    """(K [3,3], plane normal [3], offset m, (H, W) or None) of a CameraSpec, a
+    KittiCalibration, or a path to a camera JSON / KITTI calibration file or date folder."""
+    if not camera_height > 0:
+        raise InputError(f"camera height must be > 0, got {camera_height}")
+    if isinstance(camera, geometry.CameraSpec):
+        n, h = camera.plane()
+        return camera.K, n, h, (camera.image_height, camera.image_width)
+    if isinstance(camera, geometry.KittiCalibration):
+        n, h = nominal_plane(camera.cam2_offset, height=camera_height)
+        return np.asarray(camera.K), np.asarray(n), float(h), camera.image_size
+    if isinstance(camera, str | pathlib.Path):
+        return read_camera(pathlib.Path(camera), camera_height)
+    raise InputError(
+        f"camera must be a CameraSpec, a KittiCalibration or a file path, got {type(camera)}"
+    )
+
+
 def predict_depth(
     image,
     camera,
     checkpoint,
     *,
     labels=None,
-    segmenter: str | None = None,
+    segmenter: str = "espnetv2",
     camera_height: float = 1.65,
 ) -> dict:
-    """Depth of one image file from the run in ``checkpoint``.
+    """Depth of one image file from the run in ``checkpoint`` (through `DepthEstimator`).
 
     Args:
       image: path of the image (any format OpenCV reads).
       camera: camera JSON, KITTI object calibration file or KITTI raw date folder.
       checkpoint: the training work directory.
-      labels: path of a Cityscapes label-id PNG of the image; or
-      segmenter: ``onnx:PATH`` of a Cityscapes segmenter.
+      labels: path of a Cityscapes label-id PNG of the image; without it,
+      segmenter: ``"espnetv2"`` (the bundled model) or ``"onnx:PATH"`` of a Cityscapes model.
       camera_height: metres above the road, for KITTI calibrations (they hold no plane).
 
     Returns:
@@ -140,39 +301,15 @@ def predict_depth(
     frame = read_frame(
         image, camera, labels=labels, segmenter=segmenter, camera_height=camera_height
     )
-    run, state, config = load_trained(pathlib.Path(checkpoint))
-    featurizer = make_featurizer(config)
-    inputs = frame_inputs(
-        frame, config, tokenizer=None if featurizer is None else featurizer.tokenizer
-    )
-    rgb = frame["rgb"]
-    height0, width0 = rgb.shape[:2]
-    crop = crop_for(config)
-    arrays = {"image": inputs["image"][None], "embodied_depth": inputs["embodied_depth"][None]}
-    if featurizer is not None:
-        arrays["text_feature"] = encode_texts(
-            featurizer.encoder, featurizer.tokenizer, [inputs["text"]], batch_size=1
-        )
-    predictor = Predictor(run.graphdef, batch_size=1)
-    depth = predictor.image_depth(state, arrays)[0]
-    _, std = predictor.uncertainty(state, arrays, jax.random.key(0), config.uncertainty_samples)
-    target_hw = KB_CROP_HW if crop == "kb" else (height0, width0)
-    depth_full = cv2.resize(depth, target_hw[::-1], interpolation=cv2.INTER_LINEAR)
-    std_full = cv2.resize(std[0], target_hw[::-1], interpolation=cv2.INTER_LINEAR)
-    embodied_full = cv2.resize(
-        inputs["embodied_depth"], target_hw[::-1], interpolation=cv2.INTER_NEAREST
-    )
-    if crop == "kb":
-        depth_full = uncrop_kb(depth_full, (height0, width0))
-        std_full = uncrop_kb(std_full, (height0, width0))
-        embodied_full = uncrop_kb(embodied_full, (height0, width0))
+    estimator = DepthEstimator.from_checkpoint(checkpoint, segmenter=segmenter, log=None)
+    out = estimator.predict_frames([frame])[0]
     return {
-        "depth": depth_full,
-        "std": std_full,
-        "embodied_depth": embodied_full,
-        "inputs": inputs,
-        "rgb": rgb,
-        "config": config,
+        "depth": out.depth,
+        "std": out.std,
+        "embodied_depth": out.embodied_depth,
+        "inputs": out.inputs,
+        "rgb": frame["rgb"],
+        "config": estimator.config,
     }
 
 

@@ -41,7 +41,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The flags; the segmenter spec and the paths are checked where they are read."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ddad-root", required=True, type=pathlib.Path)
-    parser.add_argument("--segmenter", required=True, help="onnx:PATH or files:DIR")
+    parser.add_argument(
+        "--segmenter", default="espnetv2", help="espnetv2 (bundled, default), onnx:PATH, files:DIR"
+    )
     parser.add_argument("--split", default="val")
     parser.add_argument("--cameras", nargs="+", default=["CAMERA_01"])
     parser.add_argument("--scenes", nargs="+", default=None)

@@ -3,13 +3,13 @@
 KITTI (default)::
 
     python -m experiments.embodied_eval --kitti-root DIR \\
-        [--labels-root DIR | --segmenter onnx:PATH] [--plane nominal|calib|lidar] \\
+        [--labels-root DIR | --segmenter espnetv2|onnx:PATH] [--plane nominal|calib|lidar] \\
         --out results.json [--figures DIR]
 
 DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
 
     python -m experiments.embodied_eval --dataset ddad --ddad-root DIR \\
-        [--labels-root DIR | --segmenter onnx:PATH|files:DIR] [--split val] \\
+        [--labels-root DIR | --segmenter espnetv2|onnx:PATH|files:DIR] [--split val] \\
         [--cameras CAMERA_01 CAMERA_05 CAMERA_06 CAMERA_09] [--scenes NAME ...] \\
         [--masks DIR] [--plane extrinsics|lidar] --out results.json [--figures DIR]
 
@@ -47,12 +47,9 @@ from ed_jax import cli
 from ed_jax.embodied.evaluation import markdown_tables
 from ed_jax.embodied.fill import FILL_METHODS
 from ed_jax.embodied.plane_choice import KITTI_CAMERA_HEIGHT
+from ed_jax.embodied.segmenter import bundled_espnetv2_path
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS  # the benchmark's four cameras
 
-DEFAULT_ONNX = (
-    pathlib.Path(__file__).resolve().parents[1].parent
-    / "shared/models/espnetv2_cityscapes/espnetv2_cityscapes.onnx"
-)
 DATASETS = ("kitti", "ddad")
 #: Plane choices per dataset; the first is the default.
 DATASET_PLANES = {"kitti": kitti.KITTI_PLANES, "ddad": ddad.DDAD_PLANES}
@@ -86,8 +83,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     source.add_argument(
         "--segmenter",
-        help="onnx:PATH of a Cityscapes ONNX model (default: the ESPNetv2 model "
-        "in ../shared/models when neither option is given); DDAD also takes files:DIR",
+        help="espnetv2 (the bundled ESPNetv2 Cityscapes model, the default when neither option "
+        "is given) or onnx:PATH of a Cityscapes ONNX model; DDAD also takes files:DIR",
     )
     parser.add_argument(
         "--plane",
@@ -139,13 +136,15 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.max_depth = DATASET_MAX_DEPTH[args.dataset]
 
     if args.labels_root is None and args.segmenter is None:
-        if not DEFAULT_ONNX.is_file():
-            parser.error("give --labels-root DIR or --segmenter onnx:PATH")
-        args.segmenter = f"onnx:{DEFAULT_ONNX}"
+        args.segmenter = "espnetv2"  # the bundled model
     prefixes = ("onnx:",) if args.dataset == "kitti" else ("onnx:", "files:")
-    if args.segmenter is not None and not args.segmenter.startswith(prefixes):
+    if (
+        args.segmenter is not None
+        and args.segmenter != "espnetv2"
+        and not args.segmenter.startswith(prefixes)
+    ):
         parser.error(
-            f"--segmenter must be {' or '.join(p + 'PATH' for p in prefixes)}, "
+            f"--segmenter must be espnetv2 or {' or '.join(p + 'PATH' for p in prefixes)}, "
             f"got {args.segmenter!r}"
         )
     if not args.max_depth > 0:
@@ -163,7 +162,13 @@ def log_road(record: dict) -> None:
 def evaluate_kitti(args: argparse.Namespace) -> tuple[dict, dict]:
     """(evaluation, config) of KITTI; SystemExit when no frame can be evaluated."""
     frames = kitti.load_kitti_frames(args.kitti_root)
-    onnx_path = None if args.segmenter is None else args.segmenter[len("onnx:") :]
+    onnx_path = (
+        None
+        if args.segmenter is None
+        else bundled_espnetv2_path()
+        if args.segmenter == "espnetv2"
+        else args.segmenter[len("onnx:") :]
+    )
     segmenter = kitti.kitti_segmenter(
         args.kitti_root, labels_root=args.labels_root, onnx_path=onnx_path
     )

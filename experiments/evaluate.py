@@ -17,7 +17,7 @@ ground truth was scored (annotated maps; frames with only a raw scan are counted
 DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
 
     python -m experiments.evaluate --workdir DIR --dataset ddad --ddad-root DIR \\
-        --segmenter onnx:PATH|files:DIR [--split val] [--cameras CAMERA_01 ...] \\
+        [--segmenter espnetv2|onnx:PATH|files:DIR] [--split val] [--cameras CAMERA_01 ...] \\
         [--scenes NAME ...] [--masks DIR] [--batch-size 8] [--save-predictions DIR] \\
         --out m.json
 
@@ -84,7 +84,11 @@ def main(argv=None) -> int:
     ddad.add_argument("--cameras", nargs="+", default=None, help="default: 01, 05, 06, 09")
     ddad.add_argument("--scenes", nargs="+", default=None, help="scene folder names to keep")
     ddad.add_argument("--masks", default=None, help="self-occlusion masks folder")
-    ddad.add_argument("--segmenter", default=None, help="onnx:PATH or files:DIR")
+    ddad.add_argument(
+        "--segmenter",
+        default=None,
+        help="espnetv2 (bundled; default when needed), onnx:PATH, files:DIR",
+    )
     # Checked by evaluate_ddad_workdir (one line naming the value).
     ddad.add_argument("--batch-size", type=int, default=None, help=f"default {DDAD_BATCH_SIZE}")
     ddad.add_argument("--save-predictions", default=None, help="folder for <key>.npy depths")
@@ -139,7 +143,7 @@ def main(argv=None) -> int:
             cameras=args.cameras,
             scenes=args.scenes,
             masks=args.masks,
-            segmenter=args.segmenter,
+            segmenter=args.segmenter or "espnetv2",  # the bundled model by default
             batch_size=DDAD_BATCH_SIZE if args.batch_size is None else args.batch_size,
             save_predictions=args.save_predictions,
         )

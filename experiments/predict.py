@@ -1,17 +1,20 @@
 """Metric depth for one image from a trained run.
 
-``python -m experiments.predict --image PNG --camera FILE [--labels PNG | --segmenter onnx:PATH]
---checkpoint DIR --out depth.png [--figure fig.png]``
+``python -m experiments.predict --image PNG --camera FILE [--labels PNG | --segmenter
+espnetv2|onnx:PATH] --checkpoint DIR --out depth.png [--figure fig.png]``
 
 FILE is the JSON camera file (``ed_jax.geometry.read_camera_file``: intrinsics, height,
 pitch, roll or extrinsics), a KITTI object calibration file (``calib/000123.txt``) or a
 KITTI raw date folder (``2011_09_26/`` with ``calib_cam_to_cam.txt``); KITTI files hold no
 ground plane, so the camera sits ``--camera-height`` (default 1.65 m) above a level road.
-Labels are Cityscapes label ids (``--labels``), or come from an ONNX segmenter.
+Labels are Cityscapes label ids (``--labels``), or come from a segmenter: the ESPNetv2
+Cityscapes model that ships with the package (``espnetv2``, the default) or any Cityscapes
+ONNX model (``onnx:PATH``).
 
-The image is resized to the model's input size (intrinsics scaled with it), the
-embodied scene depth and, for models with text, the caption and depth sentences are
-computed as in training, and the prediction is resized back to the input resolution.
+The model inputs are built as in training (``ed_jax.model_inputs``: the KB crop first for a
+run trained on KITTI Eigen, the image resized to the model's input size with K, the embodied
+depth and, for models with text, the caption and depth sentences computed there), and the
+prediction is resized back to the input resolution (``ed_jax.predict``).
 Outputs: a uint16 PNG of metres × 256 (KITTI's format; 0 = invalid) and, with
 ``--figure``, RGB / embodied depth / depth / uncertainty (std of latent samples).
 """
@@ -30,9 +33,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--image", required=True)
     parser.add_argument("--camera", required=True, help="camera JSON or KITTI calibration")
-    group = parser.add_mutually_exclusive_group(required=True)
+    group = parser.add_mutually_exclusive_group()
     group.add_argument("--labels", help="Cityscapes label-id PNG")
-    group.add_argument("--segmenter", help="onnx:PATH of a Cityscapes segmenter")
+    group.add_argument(
+        "--segmenter",
+        default="espnetv2",
+        help="espnetv2 (the bundled ESPNetv2 Cityscapes model, default) or onnx:PATH",
+    )
     parser.add_argument("--checkpoint", required=True, help="training workdir")
     parser.add_argument("--out", required=True, help="uint16 depth PNG (metres × 256)")
     parser.add_argument("--figure", help="optional figure PNG")

@@ -106,7 +106,7 @@ def test_no_embodied_config_and_instructions(manual_dir, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(AssertionError, match="ddad_train_val"):
         _prepare(tmp_path / "empty", tmp_path / "data2", config="no_embodied")
-    with pytest.raises(ValueError, match="segmenter"):
-        _prepare(manual_dir, tmp_path / "data3", config="default")
+    with pytest.raises(ValueError, match="segmenter"):  # the bundled ESPNetv2 is the default
+        _prepare(manual_dir, tmp_path / "data3", config="default", segmenter=None)
     with pytest.raises(ValueError, match="captions"):
         ddad_builder.DdadConfig(name="bad", embodied=False, captions=True)

@@ -128,3 +128,30 @@ def test_onnx_segmenter_reproduces_the_shipped_espnetv2_label_maps(kitti_samples
     assert min(agreement) >= 0.999, agreement
     with pytest.raises(ValueError, match="image"):
         segmenter.segment(np.zeros((32, 32), np.uint8))
+
+
+def test_the_bundled_espnetv2_is_the_shared_model_and_is_checked_on_load(
+    kitti_samples, shared_models, tmp_path, monkeypatch
+):
+    from ed_jax.embodied import segmenter as segmenter_lib
+
+    shared = shared_models / "espnetv2_cityscapes" / "espnetv2_cityscapes.onnx"
+    assert segmenter_lib.BUNDLED_ESPNETV2.read_bytes() == shared.read_bytes()
+    assert segmenter_lib.file_sha256(shared) == segmenter_lib.ESPNETV2_SHA256
+    notice = segmenter_lib.BUNDLED_ESPNETV2.parent / "NOTICE.md"
+    assert segmenter_lib.ESPNETV2_SHA256 in notice.read_text() and "MIT" in notice.read_text()
+    # "espnetv2" needs no path: the shipped label maps come out of the bundled model.
+    relative = "raw/2011_09_26/2011_09_26_drive_0023_sync/image_02/data/0000000000.png"
+    labels = make_segmenter("espnetv2").segment(read_rgb(kitti_samples / relative))
+    shipped = read_label_png(kitti_samples / "labels_espnetv2" / relative)
+    assert np.mean(labels == shipped) >= 0.999
+    # A damaged install is refused with the sha256 it found, before onnxruntime reads it.
+    damaged = tmp_path / "espnetv2_cityscapes.onnx"
+    damaged.write_bytes(shared.read_bytes()[:-10])
+    monkeypatch.setattr(segmenter_lib, "BUNDLED_ESPNETV2", damaged)
+    segmenter_lib.bundled_espnetv2_path.cache_clear()
+    try:
+        with pytest.raises(ValueError, match="has sha256 .* expected 65ed95da"):
+            make_segmenter("espnetv2")
+    finally:
+        segmenter_lib.bundled_espnetv2_path.cache_clear()

@@ -167,7 +167,8 @@ def test_prediction_is_the_model_on_the_documented_inputs(evaluated, shared_inpu
     [
         (["--dataset", "ddad"], "--ddad-root is required with --dataset ddad"),
         (["--cameras", "CAMERA_01"], "--cameras only apply to --dataset ddad"),
-        (["--dataset", "ddad", "--ddad-root", "DGP"], "segmenter is required"),
+        (["--dataset", "ddad", "--ddad-root", "DGP", "--segmenter", "bogus"],
+         "neither 'espnetv2', 'onnx:PATH' nor a label folder"),
         (["--dataset", "ddad", "--ddad-root", "DGP", "--segmenter", "SEG", "--split", "tset"],
          "split must be one of"),
         (["--dataset", "ddad", "--ddad-root", "DGP", "--segmenter", "SEG", "--cameras", "CAM_9"],

@@ -37,8 +37,8 @@ import tensorflow_datasets as tfds
 
 from data_pipelines.ddad.embodied import (
     DDAD_MAX_DEPTH,
+    ddad_segmenter_from_spec,
     frame_embodied_stages,
-    make_ddad_segmenter,
     resize_labels,
 )
 from data_pipelines.ddad.frames import (
@@ -49,7 +49,6 @@ from data_pipelines.ddad.frames import (
     iter_ddad_frames,
     resize_rgb,
 )
-from ed_jax.embodied.segmenter import make_segmenter
 from ed_jax.errors import InputError
 from ed_jax.eval.ddad_protocol import DDAD_CAMERAS
 from ed_jax.model_inputs import scene_text
@@ -76,9 +75,9 @@ The manual directory must then look like this:
       masks/                               # optional
         01.png 05.png 06.png 07.png 08.png 09.png
 
-Embodied depth needs a Cityscapes segmenter: pass `segmenter="onnx:PATH/espnetv2_cityscapes.onnx"`
-(or "files:DIR" for label PNGs at each image's path relative to ddad_train_val/) to the builder,
-or use the config `ddad/no_embodied`.
+Embodied depth needs a Cityscapes segmenter: the bundled ESPNetv2 by default
+(`segmenter="espnetv2"`), or pass `segmenter="onnx:PATH"` (or "files:DIR" for label PNGs at each
+image's path relative to ddad_train_val/) to the builder, or use the config `ddad/no_embodied`.
 """
 
 
@@ -119,21 +118,21 @@ def _png(array: np.ndarray) -> bytes:
 
 
 def _resolve_segmenter(segmenter, root: pathlib.Path):
-    """A Segmenter from an object, "onnx:PATH" or "files:DIR" (DIR mirrors the image tree)."""
+    """A Segmenter from an object, "espnetv2", "onnx:PATH" or "files:DIR" (DIR mirrors the
+    image tree)."""
     if segmenter is None or hasattr(segmenter, "segment"):
         return segmenter
     if not isinstance(segmenter, str):
         raise InputError(f"segmenter must be a Segmenter or a spec string, got {segmenter!r}")
-    if segmenter.startswith("onnx:"):
-        return make_ddad_segmenter(segmenter[len("onnx:") :])
-    return make_segmenter(segmenter, image_root=root)
+    return ddad_segmenter_from_spec(segmenter, root)
 
 
 class Ddad(tfds.core.GeneratorBasedBuilder):
     """DDAD (Dense Depth for Automated Driving) frames for depth training and evaluation.
 
     Args:
-      segmenter: a ``Segmenter`` or spec ("onnx:PATH", "files:DIR") for the embodied depth.
+      segmenter: a ``Segmenter`` or spec ("espnetv2", the default; "onnx:PATH"; "files:DIR")
+        for the embodied depth.
       **kwargs: ``tfds.core.GeneratorBasedBuilder`` arguments (config, data_dir, ...).
     """
 
@@ -155,7 +154,7 @@ class Ddad(tfds.core.GeneratorBasedBuilder):
     ]
     DEFAULT_CONFIG_NAME = "default"
 
-    def __init__(self, *, segmenter=None, **kwargs):
+    def __init__(self, *, segmenter="espnetv2", **kwargs):
         self._segmenter_spec = segmenter
         # array_record is written and read without TensorFlow (tfrecord needs it).
         kwargs.setdefault("file_format", "array_record")

@@ -14,6 +14,7 @@ import numpy as np
 
 from data_pipelines.ddad.frames import DdadFrame
 from ed_jax.embodied import OnnxSegmenter, OnnxSegmenterConfig, embodied_depth_stages
+from ed_jax.embodied.segmenter import Segmenter, bundled_espnetv2_path, make_segmenter
 
 #: ESPNetv2 needs multiples of 32; 1024×640 (W×H) keeps DDAD's 1936:1216 aspect (1.59)
 #: within 0.5 % and is close to the 1024×512 the Cityscapes weights were trained at.
@@ -27,6 +28,17 @@ def make_ddad_segmenter(model_path, *, threads: int | None = None) -> OnnxSegmen
     return OnnxSegmenter(
         model_path, OnnxSegmenterConfig(input_size=DDAD_SEGMENTER_INPUT_SIZE), threads=threads
     )
+
+
+def ddad_segmenter_from_spec(spec: str, image_root) -> Segmenter:
+    """A segmenter for DDAD images from a spec: ``"espnetv2"`` (the bundled model),
+    ``"onnx:PATH"`` (both at DDAD's 1024×640 input) or ``"files:DIR"`` of label maps at each
+    image's path relative to ``image_root``."""
+    if spec == "espnetv2":
+        return make_ddad_segmenter(bundled_espnetv2_path())
+    if spec.startswith("onnx:"):
+        return make_ddad_segmenter(spec[len("onnx:") :])
+    return make_segmenter(spec, image_root=image_root)
 
 
 def resize_labels(labels, image_size: tuple[int, int]) -> np.ndarray:

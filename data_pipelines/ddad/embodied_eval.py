@@ -16,12 +16,12 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, make_ddad_segmenter
+from data_pipelines.ddad.embodied import DDAD_MAX_DEPTH, ddad_segmenter_from_spec
 from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
 from ed_jax.embodied.evaluation import PreparedFrame, evaluate_prepared
 from ed_jax.embodied.label_sets import LabelGroups, label_mask
 from ed_jax.embodied.plane_choice import lidar_plane
-from ed_jax.embodied.segmenter import Segmenter, make_segmenter
+from ed_jax.embodied.segmenter import Segmenter
 from ed_jax.errors import InputError
 
 #: Plane choices on DDAD; the first is the default. DDAD has no nominal mounting.
@@ -78,11 +78,10 @@ def load_frames(
 
 
 def build_segmenter(spec: str, frames: Sequence[DdadFrame]) -> Segmenter:
-    """``onnx:PATH`` (ESPNetv2-style, at DDAD's 1024×640 input) or ``files:DIR`` of label
-    maps at each image's path relative to the folder holding the scene folders."""
-    if spec.startswith("onnx:"):
-        return make_ddad_segmenter(spec[len("onnx:") :])
-    return make_segmenter(spec, image_root=frames[0].scene.directory.parent)
+    """``espnetv2`` (bundled) or ``onnx:PATH`` (ESPNetv2-style, at DDAD's 1024×640 input), or
+    ``files:DIR`` of label maps at each image's path relative to the folder holding the scene
+    folders."""
+    return ddad_segmenter_from_spec(spec, frames[0].scene.directory.parent)
 
 
 def prepare_ddad_frames(

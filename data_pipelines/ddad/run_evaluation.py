@@ -225,7 +225,7 @@ def evaluate_ddad_workdir(
     # Every user error is found before the checkpoint is restored (seconds of compiling).
     if segmenter is None and needs_labels(read_run_config(workdir).model):
         raise InputError(
-            "segmenter is required (onnx:PATH or files:DIR): the model of "
+            "segmenter is required (espnetv2, onnx:PATH or files:DIR): the model of "
             f"{str(workdir)!r} reads embodied depth or text, which need labels; got None"
         )
     frames = load_frames(ddad_root, split, cameras, masks=masks, scenes=scenes)

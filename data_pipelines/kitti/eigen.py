@@ -77,7 +77,8 @@ class KittiEigenConfig(tfds.core.BuilderConfig):
         or one of "annotated", "velodyne_raw", "velodyne_projected".
       camera_height: metres of the nominal ground plane (level road, camera-0 frame).
       with_labels: store label maps (from <root>/labels, else computed by `segmenter`).
-      segmenter: "onnx:PATH" of a Cityscapes ONNX model for frames without a label file.
+      segmenter: for frames without a label file: "espnetv2" (the bundled model, default),
+        "onnx:PATH" of a Cityscapes ONNX model, or None (a missing label file is an error).
       captions: None, "files" (<root>/captions) or "captioner" (the built-in captioner).
       with_derived: store the embodied depth and depth sentences (needs labels).
       skip_missing: leave out listed frames whose image is missing (otherwise an error).
@@ -88,7 +89,7 @@ class KittiEigenConfig(tfds.core.BuilderConfig):
     depth_source: str = "auto"
     camera_height: float = NOMINAL_CAMERA_HEIGHT
     with_labels: bool = False
-    segmenter: str | None = None
+    segmenter: str | None = "espnetv2"
     captions: str | None = None
     with_derived: bool = False
     skip_missing: bool = False
@@ -288,7 +289,7 @@ class KittiFrameReader:
         if self.config.segmenter is None:
             raise InputError(
                 f"label map for {entry.image} missing under {self.layout.root}/labels and no "
-                "segmenter configured (segmenter='onnx:PATH')"
+                "segmenter configured (segmenter='espnetv2' or 'onnx:PATH')"
             )
         if self._segmenter is None:
             self._segmenter = make_segmenter(self.config.segmenter)

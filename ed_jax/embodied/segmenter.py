@@ -1,5 +1,9 @@
 """Plug-and-play semantic segmentation: label maps from files, or any Cityscapes ONNX model.
 
+A real pre-trained model ships with the package: ESPNetv2 (Cityscapes, MIT licence, 3.4 MB;
+``ed_jax/embodied/assets/NOTICE.md``), the segmenter spec ``"espnetv2"``. Its sha256 is
+checked before it is loaded.
+
 Every segmenter turns an RGB image (uint8 [H, W, 3]) into a Cityscapes label-id map
 (uint8 [H, W]); the embodied stages need nothing else from it, which is what lets users swap
 models (paper §5, "Error of Semantic Segmentation").
@@ -8,6 +12,8 @@ models (paper §5, "Error of Semantic Segmentation").
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import pathlib
 from typing import Protocol
 
@@ -17,6 +23,40 @@ from PIL import Image
 
 from ed_jax.embodied.label_sets import TRAIN_ID_TO_LABEL_ID
 from ed_jax.errors import InputError
+
+#: The ESPNetv2 Cityscapes model shipped with the package, and its sha256.
+BUNDLED_ESPNETV2 = pathlib.Path(__file__).resolve().parent / "assets" / "espnetv2_cityscapes.onnx"
+ESPNETV2_SHA256 = "65ed95da5f8a6bba23dfeb6732105a33179de84dc1acb3527834f66b60c18148"
+#: Segmenter specs (`make_segmenter`): the bundled model, an ONNX file, a folder of label maps.
+SEGMENTER_SPECS = ("espnetv2", "onnx:PATH", "files:DIR")
+
+
+def file_sha256(path: str | pathlib.Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+@functools.cache
+def bundled_espnetv2_path() -> pathlib.Path:
+    """The bundled ESPNetv2 ONNX file, after checking its sha256 (once per process).
+
+    Raises:
+      InputError: the file is missing or its bytes are not the shipped model's (a truncated
+        or altered install).
+    """
+    if not BUNDLED_ESPNETV2.is_file():
+        raise InputError(f"the bundled segmenter {str(BUNDLED_ESPNETV2)!r} is missing: reinstall")
+    found = file_sha256(BUNDLED_ESPNETV2)
+    if found != ESPNETV2_SHA256:
+        raise InputError(
+            f"the bundled segmenter {str(BUNDLED_ESPNETV2)!r} has sha256 {found}, expected "
+            f"{ESPNETV2_SHA256}: the file is damaged; reinstall"
+        )
+    return BUNDLED_ESPNETV2
 
 
 class Segmenter(Protocol):
@@ -189,17 +229,22 @@ def make_segmenter(
     """Builds a segmenter from a command-line spec.
 
     Args:
-        spec: ``"onnx:PATH"`` for an ONNX model, ``"files:DIR"`` (or a bare folder) for label maps.
+        spec: ``"espnetv2"`` for the bundled model (KITTI input size 1248×384), ``"onnx:PATH"``
+            for an ONNX model, ``"files:DIR"`` (or a bare folder) for label maps.
         image_root: folder the image paths are relative to (needed for label files).
 
     Returns:
         A segmenter.
     """
+    if spec == "espnetv2":
+        return OnnxSegmenter(bundled_espnetv2_path())
     if spec.startswith("onnx:"):
         return OnnxSegmenter(spec[len("onnx:") :])
     folder = spec[len("files:") :] if spec.startswith("files:") else spec
     if not pathlib.Path(folder).is_dir():
-        raise InputError(f"segmenter spec {spec!r} is neither 'onnx:PATH' nor a label folder")
+        raise InputError(
+            f"segmenter spec {spec!r} is neither 'espnetv2', 'onnx:PATH' nor a label folder"
+        )
     if image_root is None:
         raise InputError("image_root is required for a label-file segmenter, got None")
     return LabelFileSegmenter(pathlib.Path(image_root), pathlib.Path(folder))
