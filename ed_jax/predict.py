@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import time
 
 import cv2
 import jax
@@ -187,6 +188,7 @@ class DepthEstimator:
         self.predictor = Predictor(run.graphdef, batch_size=batch_size)
         self.crop = crop_for(config)
         self._compiled = False
+        self.compile_seconds = 0.0
 
     @classmethod
     def from_checkpoint(cls, workdir, **kwargs) -> DepthEstimator:
@@ -228,15 +230,20 @@ class DepthEstimator:
                 [x["text"] for x in inputs],
                 batch_size=self.batch_size,
             )
-        if not self._compiled:
+        first = not self._compiled
+        if first:
             h, w = self.config.model.image_size
             self.log(f"compiling the model for batches of {self.batch_size} at {h}x{w} ...")
             self._compiled = True
+        began = time.perf_counter()
         depth = self.predictor.image_depth(self.state, arrays)
         key = jax.random.key(0)
         _, std = self.predictor.uncertainty(
             self.state, arrays, key, self.config.uncertainty_samples
         )
+        if first:
+            self.compile_seconds = time.perf_counter() - began
+            self.log(f"compiled and ran the first batch in {self.compile_seconds:.1f} s")
         return [
             self._at_image_size(frame, item, d, s)
             for frame, item, d, s in zip(frames, inputs, depth, std, strict=True)

@@ -93,3 +93,89 @@ def test_bad_estimator_inputs_are_named(trained, frame):
         est.predict(rgb, "does-not-matter.txt", labels=labels, camera_height=-1.6)
     with pytest.raises(ValueError, match="batch_size"):
         DepthEstimator.from_checkpoint(trained, batch_size=0)
+
+
+def _predict_cli(argv, capsys):
+    from ed_jax import cli
+    from experiments import predict
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(predict.main, argv)
+    captured = capsys.readouterr()
+    return exit_info.value.code, captured.out.strip().splitlines(), captured.err
+
+
+@pytest.mark.slow
+def test_a_folder_a_glob_and_a_video_in_one_command(trained, frame, tmp_path, capsys):
+    samples, rgb, _ = frame
+    drive = samples / "raw/2011_09_26/2011_09_26_drive_0023_sync/image_02/data"
+    images = sorted(drive.glob("*.png"))[:3]
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for image in images:
+        (folder / image.name).write_bytes(image.read_bytes())
+    (folder / "broken.png").write_bytes(b"not a png")  # reported by name and skipped
+    camera = str(REPO_ROOT / "examples" / "camera.json")
+    out = tmp_path / "depth"
+    code, lines, err = _predict_cli(
+        ["--image", str(folder), "--camera", camera, "--checkpoint", str(trained),
+         "--out", str(out), "--batch-size", "2", "--npy", "--preview", str(tmp_path / "p.mp4"),
+         "--no-progress"],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    assert lines[-1].startswith("3 frames, 1 skipped, ") and lines[-1].endswith(" frames/s")
+    assert "skipped broken" in err and "compiling" in err
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted([f"{i.stem}.png" for i in images] + [f"{i.stem}.npy" for i in images])
+    # The folder's depth is the API's depth of the same frame (uint16 = metres × 256).
+    png = cv2.imread(str(out / f"{images[0].stem}.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and png.shape == rgb.shape[:2]
+    metres = np.load(out / f"{images[0].stem}.npy")
+    np.testing.assert_allclose(png / 256.0, metres, atol=1 / 512 + 1e-6)
+    est = DepthEstimator.from_checkpoint(trained, log=None)
+    direct = est.predict(rgb, geometry.read_camera_file(camera))  # espnetv2 labels, as above
+    np.testing.assert_allclose(metres, direct.depth, rtol=1e-4, atol=1e-4)
+    preview = cv2.VideoCapture(str(tmp_path / "p.mp4"))
+    assert int(preview.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    ok, first = preview.read()
+    assert ok and first.shape[1] > 2 * first.shape[0]  # frame | depth | uncertainty side by side
+    preview.release()
+
+    # A quoted glob, and each KITTI frame's own calibration (no --camera).
+    code, lines, err = _predict_cli(
+        ["--image", str(drive / "000000000[01].png"), "--checkpoint", str(trained),
+         "--out", str(tmp_path / "glob"), "--no-progress"],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    assert lines[-1].startswith("2 frames, 0 skipped")
+    assert sorted(p.name for p in (tmp_path / "glob").iterdir()) == [
+        "0000000000.png",
+        "0000000001.png",
+    ]
+
+    # A video made from the frames: 000000.png, ... in stream order.
+    video = tmp_path / "drive.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10, (1242, 375))
+    for image in images:
+        writer.write(cv2.resize(cv2.imread(str(image)), (1242, 375)))
+    writer.release()
+    code, lines, err = _predict_cli(
+        ["--image", str(video), "--camera", camera, "--checkpoint", str(trained),
+         "--out", str(tmp_path / "video"), "--batch-size", "2", "--no-progress"],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    assert lines[-1].startswith("3 frames, 0 skipped")
+    assert sorted(p.name for p in (tmp_path / "video").iterdir()) == [
+        "000000.png",
+        "000001.png",
+        "000002.png",
+    ]
+    # A video needs a camera: its frames carry no calibration.
+    code, _, err = _predict_cli(
+        ["--image", str(video), "--checkpoint", str(trained), "--out", str(tmp_path / "v2")],
+        capsys,
+    )
+    assert code == 2 and "--camera is required for a video" in err
