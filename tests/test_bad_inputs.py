@@ -35,6 +35,7 @@ MODULES = {
     "bench.plane_depth": "experiments.bench.plane_depth",
     "bench.text": "experiments.bench.text",
     "bench.train": "experiments.bench.train",
+    "export": "experiments.export",
 }
 
 
@@ -135,6 +136,11 @@ CASES = [
     ("bench.text", ["--repeats", "0"], "--repeats"),
     ("bench.train", ["--config", "huge"], "huge"),
     ("bench.train", ["--batch-size", "0"], "--batch-size"),
+    ("export", ["--checkpoint", "{missing}", "--format", "stablehlo", "--out", "m.shlo"],
+     "config.json"),
+    ("export", ["--checkpoint", "{truncated_run}", "--format", "tflite", "--out", "m"], "tflite"),
+    ("predict", ["--image", "{empty}", "--checkpoint", "{missing}", "--out", "o.png"],
+     "empty.json"),
 ]  # fmt: skip
 
 

@@ -226,3 +226,26 @@ def test_a_work_directory_resumes_only_its_own_configuration(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(newer))
     with pytest.raises(ValueError, match=r"cannot be read by this version.*from_the_future"):
         write_config_file(tmp_path, config)
+
+
+def test_the_runners_train_real_tiny_rows(tmp_path, monkeypatch):
+    """No stub: the ablation trains Table 6 rows 1 and 5 and the sweep two points of the tiny
+    preset for 2 steps each; their tables hold the runs' own final metrics."""
+    monkeypatch.setenv("ED_JAX_CACHE", str(tmp_path / "cache"))
+    base = {"total_steps": 2, "num_devices": 1}
+    row_configs = {row: demo.row_config("tiny", row, base) for row in (1, 5)}
+    results = ablation.run_ablation(
+        "tiny", row_configs, tmp_path / "abl", open_source, progress=False
+    )
+    for entry in results:
+        stored = json.loads(
+            (tmp_path / "abl" / f"row{entry['row']}" / "final_metrics.json").read_text()
+        )
+        assert stored["train"]["steps_run"] == 2
+        assert entry["test"] == stored["test"]["metrics"] and entry["test"]["abs_rel"] > 0
+    assert results[0]["test"] != results[1]["test"]  # two different models
+    rows = sweep.run_sweep("tiny", ["silog_form"], tmp_path / "sweep", base=base, progress=False)
+    assert [r["loss.silog_form"] for r in rows] == ["wordepth", "paper"]
+    for r in rows:
+        stored = json.loads((tmp_path / "sweep" / r["workdir"] / "final_metrics.json").read_text())
+        assert r["abs_rel"] == stored["test"]["metrics"]["abs_rel"]

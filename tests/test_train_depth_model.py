@@ -95,3 +95,36 @@ def test_init_model_validates_the_config_eagerly():
     # `tiny`; an eager build costs ~45 s of per-op compilation, too slow for the suite.)
     with pytest.raises(ValueError, match="image_size"):
         init_model(model_config("tiny", image_size=(30, 64)))
+
+
+def _learnable_batch(config) -> dict:
+    """A fixed batch with a depth the tiny model can fit: far at the top, near at the bottom
+    (5–40 m), the embodied prior 20 % off, random pixels and text features."""
+    h, w = config.model.image_size
+    rng = np.random.default_rng(0)
+    rows = np.linspace(0.0, 1.0, h)[None, :, None]
+    depth = ((40.0 - 35.0 * rows) * np.ones((config.batch_size, 1, w))).astype(np.float32)
+    return {
+        "image": rng.integers(0, 255, (config.batch_size, h, w, 3), dtype=np.uint8),
+        "depth": depth,
+        "embodied_depth": (1.2 * depth).astype(np.float32),
+        "text_feature": rng.normal(size=(config.batch_size, config.model.text_feature_dim)).astype(
+            np.float32
+        ),
+    }
+
+
+@pytest.mark.parametrize("kind", ["text", "image"])
+def test_each_step_alone_fits_a_fixed_batch(kind):
+    """Training learns: 40 steps of one kind on one batch bring its loss (SiLog + KL) under a
+    quarter of where it started (measured: 0.07 for text, 0.06 for image steps)."""
+    config = get_config("tiny", {"num_devices": 1, "total_steps": 1000})
+    run = Run(config)
+    batch = _learnable_batch(config)
+    state, losses = run.state, []
+    for _ in range(40):
+        state, metrics = run.steps(kind, state, batch)
+        losses.append(float(metrics["loss"]))
+    assert all(np.isfinite(losses))
+    assert losses[-1] < 0.25 * losses[0], losses
+    assert np.mean(losses[-5:]) < 0.3 * np.mean(losses[:5]), losses

@@ -84,7 +84,8 @@ class ExperimentConfig:
       loss: SiLog form and KL weights.
       batch_size: global batch (split over the devices of the data mesh).
       total_steps: global steps (text + image steps together).
-      p_text: probability of a text step (WorDepth code: 0.5; the paper reportedly 0.01).
+      p_text: probability of a text step (WorDepth: alter_prob, 0.1 by default in its train.py,
+        0.01 in its KITTI configuration; the paper states no value).
       seed: model initialisation, per-step keys and step choice.
       log_every: steps between rows of metrics.jsonl.
       checkpoint_every: steps between checkpoints (and always at the end).

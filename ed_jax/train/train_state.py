@@ -79,8 +79,10 @@ def merge_model(graphdef, params: dict, rest) -> nnx.Module:
 class OptimizerConfig:
     """Adam with a polynomial learning rate on the global step and one global-norm clip.
 
-    Paper / WorDepth: Adam, lr 3e-5 → 1e-5 with power 0.9, gradient-norm clip 1.0,
-    Adam epsilon 1e-6. ``weight_decay`` is L2 added to the gradient (torch Adam semantics).
+    Defaults: WorDepth's KITTI learning rates (3e-5 → 1e-5, power 0.9) and clip (1.0); Adam
+    epsilon 1e-6 is ours (WorDepth's train.py runs PyTorch's 1e-8, see
+    ``experiments/configs/paper.py``). ``weight_decay`` is L2 added to the gradient (torch
+    Adam semantics).
     """
 
     learning_rate: float = 3e-5

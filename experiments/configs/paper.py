@@ -1,9 +1,11 @@
 """Preset ``paper``: the published setting on KITTI Eigen.
 
 KITTI Eigen split at the 352×1216 KB crop, the ``paper`` model (d = 128), the CLIP RN50
-text encoder, WorDepth's / the paper's optimiser (Adam 3e-5 → 1e-5, polynomial power 0.9,
-gradient-norm clip 1.0) and loss (max depth 80 m), batch 4 for 50 epochs, scored on
-``test`` with the ``kitti_eigen_garg_full`` protocol.
+text encoder, scored on ``test`` with the ``kitti_eigen_garg_full`` protocol. The paper
+states none of its optimisation settings ("Following WorDepth, we use an alternating
+optimization scheme", §4.2), so they are WorDepth's KITTI ones: its
+``configs/arguments_train_kittieigen.txt`` (Adonis-galaxy/WorDepth) and what its
+``src/train.py`` does with them; each value below says which.
 
 Run (after preparing the ``kitti_eigen`` TFDS data set from the manual download, see
 README.md, "Data")::
@@ -29,9 +31,11 @@ from ed_jax.train.losses import LossConfig
 from ed_jax.train.train_state import OptimizerConfig
 from experiments.configs import sweeps
 
-# WorDepth's schedule: 50 epochs at batch 4 of the 23,158 Eigen training frames (see
-# docs/results.md, "paper preset").
-_STEPS_PER_EPOCH = 5790
+# WorDepth's schedule: --num_epochs 50 at --batch_size 3 over the 23,158 Eigen training
+# frames; train.py takes steps_per_epoch = len(dataloader) = ceil(23158 / 3) (the loader keeps
+# the last, partial batch).
+_BATCH_SIZE = 3
+_STEPS_PER_EPOCH = -(-23158 // _BATCH_SIZE)  # 7720
 
 
 def get_config() -> ExperimentConfig:
@@ -41,10 +45,22 @@ def get_config() -> ExperimentConfig:
         model=model_config("paper"),
         data=DataConfig(dataset="kitti_eigen", eval_protocol="kitti_eigen_garg_full"),
         text=TextEncoderSettings(preset="rn50"),
-        optimizer=OptimizerConfig(learning_rate=3e-5, end_learning_rate=1e-5, power=0.9),
-        loss=LossConfig(max_depth=80.0),
-        batch_size=4,
-        total_steps=50 * _STEPS_PER_EPOCH,
+        optimizer=OptimizerConfig(
+            # --learning_rate 3e-5, --end_learning_rate 1e-5; train.py's polynomial decay
+            # (1 - step / total) ** 0.9 on the global step.
+            learning_rate=3e-5,
+            end_learning_rate=1e-5,
+            power=0.9,
+            # train.py builds torch.optim.Adam(params, lr, weight_decay) and never passes the
+            # parsed --adam_eps (1e-3 in the config): PyTorch's default eps 1e-8 is what ran.
+            eps=1e-8,
+            weight_decay=0.0,  # --weight_decay 0.0
+            max_grad_norm=1.0,  # train.py: clip_grad_norm_(model.parameters(), 1.0)
+        ),
+        loss=LossConfig(max_depth=80.0),  # --max_depth 80; --weight_kld 1e-3 is LossConfig's
+        batch_size=_BATCH_SIZE,  # --batch_size 3
+        p_text=0.01,  # --alter_prob 0.01 (train.py's default is 0.1)
+        total_steps=50 * _STEPS_PER_EPOCH,  # --num_epochs 50
         log_every=100,
         checkpoint_every=5000,
     )
