@@ -49,12 +49,12 @@ def test_estimator_predicts_depth_at_the_image_size_and_batches(trained, frame):
     assert (out.depth > 0).all() and (out.std >= 0).all() and (out.embodied_depth > 0).all()
     assert out.inputs["image"].shape == (*est.config.model.image_size, 3)
     assert out.inputs["text"]  # the tiny row-5 model reads T_combined
-    assert len(lines) == 1 and "compiling" in lines[0]  # once per estimator
+    assert len(lines) == 2 and "compiling" in lines[0] and "compiled" in lines[1]  # once
     # A batch gives each image's own prediction, the same as one at a time.
     both = est.predict(
         np.stack([rgb, rgb[:, ::-1].copy()]), camera, labels=[labels, labels[:, ::-1]]
     )
-    assert len(both) == 2 and len(lines) == 1
+    assert len(both) == 2 and len(lines) == 2
     np.testing.assert_allclose(both[0].depth, out.depth, rtol=1e-5, atol=1e-5)
     assert not np.allclose(both[1].depth, out.depth)
     # The KITTI calibration of the frame's date serves as well (camera 1.65 m above the road),

@@ -60,10 +60,4 @@ def learning_rate() -> Iterator[dict]:
     yield from sweeps.learning_rates((lr, lr / 10) for lr in (3e-4, 1e-3, 2e-3))
 
 
-SWEEPS: dict[str, Callable[[], Iterator[dict]]] = {
-    "ablation": sweeps.ablation,
-    "p_text": sweeps.p_text,
-    "learning_rate": learning_rate,
-    "silog_form": sweeps.silog_form,
-    "kl_weight": sweeps.kl_weight,
-}
+SWEEPS: dict[str, Callable[[], Iterator[dict]]] = sweeps.preset_sweeps(learning_rate)

@@ -7,7 +7,7 @@ the preset's own file built with :func:`learning_rates` or :func:`scaled_learnin
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 from ed_jax.models import ablation_switches
 from ed_jax.train.train_state import OptimizerConfig
@@ -20,7 +20,7 @@ def ablation() -> Iterator[dict]:
 
 
 def p_text() -> Iterator[dict]:
-    """Probability of a text step: the paper's reported 0.01, WorDepth's 0.1 and 0.5."""
+    """Probability of a text step: WorDepth's KITTI 0.01, its default 0.1, and 0.5."""
     for p in (0.01, 0.1, 0.5):
         yield {"p_text": p}
 
@@ -54,3 +54,14 @@ def scaled_learning_rates(
     yield from learning_rates(
         (f * optimizer.learning_rate, f * optimizer.end_learning_rate) for f in factors
     )
+
+
+def preset_sweeps(learning_rate: Callable[[], Iterator[dict]]) -> dict:
+    """A preset's named sweeps: the shared ones plus its own ``learning_rate`` sweep."""
+    return {
+        "ablation": ablation,
+        "p_text": p_text,
+        "learning_rate": learning_rate,
+        "silog_form": silog_form,
+        "kl_weight": kl_weight,
+    }

@@ -44,10 +44,4 @@ def learning_rate() -> Iterator[dict]:
     yield from sweeps.scaled_learning_rates(get_config().optimizer)
 
 
-SWEEPS: dict[str, Callable[[], Iterator[dict]]] = {
-    "ablation": sweeps.ablation,
-    "p_text": sweeps.p_text,
-    "learning_rate": learning_rate,
-    "silog_form": sweeps.silog_form,
-    "kl_weight": sweeps.kl_weight,
-}
+SWEEPS: dict[str, Callable[[], Iterator[dict]]] = sweeps.preset_sweeps(learning_rate)
