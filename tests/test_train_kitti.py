@@ -371,3 +371,19 @@ def test_a_kitti_frame_gives_the_same_inputs_in_training_and_in_predict(kitti_da
         assert (trained["embodied_depth"] > 0).all()
         compared += 1
     assert compared >= 3
+
+    # With depth sentences (DD), the text is the same too: they describe the embodied depth the
+    # network sees, computed at the model's input size in training and in predict.
+    from ed_jax.text.featurizer import make_featurizer
+
+    config = _config(kitti_data, tmp_path / "text", **{"model.use_td": False})
+    featurizer = make_featurizer(config)
+    split = KittiSource(config).split("test", featurizer)
+    for index, relative in enumerate(split.image_paths):
+        frame = read_frame(
+            samples / "raw" / relative,
+            samples / "raw" / relative.split("/")[0],
+            labels=samples / "labels_espnetv2" / "raw" / relative,
+        )
+        predicted = frame_inputs(frame, config, tokenizer=featurizer.tokenizer)
+        assert predicted["text"] and split.texts[index] == predicted["text"]

@@ -20,15 +20,16 @@ both. Evaluation predicts at ``model.image_size``, resizes
 the prediction back to the KB crop and lets the protocol paste it into the full-resolution
 ground truth (``ed_jax.eval.protocols.prepare_pair``).
 
-Text: as the paper does, the combined text of each example (stored caption and depth sentences,
-switched by TD / DD, ``ed_jax.text.featurizer.combined_texts``) is encoded once with the frozen
-text encoder and cached (``ed_jax.text.cache_text_features``); examples carry their feature by
-index.
+Text: as the paper does, the combined text of each example (its caption and depth sentences,
+computed at the model's input size by :func:`model_resolution_texts`, switched by TD / DD,
+``ed_jax.text.featurizer.combined_texts``) is encoded once with the frozen text encoder and
+cached (``ed_jax.text.cache_text_features``); examples carry their feature by index.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
 import time
 
@@ -37,8 +38,9 @@ import tensorflow_datasets as tfds
 
 from data_pipelines.input_pipeline import make_input_pipeline, normalize_example
 from data_pipelines.kitti.eigen import KittiEigen  # importing it registers the builder
+from ed_jax.atomic_file import atomic_file
 from ed_jax.cache import cache_key, default_cache_dir
-from ed_jax.errors import InputError
+from ed_jax.errors import InputError, read_json_file
 from ed_jax.eval import crops, protocols
 from ed_jax.eval.metrics import MetricAverager
 from ed_jax.geometry.kb_crop import kb_crop
@@ -243,18 +245,14 @@ def load_kitti_split(
         raise InputError(
             "featurizer is required for a model with text (use_td or use_dd), got None"
         )
-    # Fields switched off need not be stored: they enter T_combined as "".
-    arrays = {
-        key: [_text(r[key]) if key in r else "" for r in records]
-        for key in ("caption", "depth_text")
-    }
+    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
+    arrays = model_resolution_texts(builder, split, records, model_config, cache_dir)
     texts = combined_texts(
         arrays,
         use_caption=model_config.use_td,
         use_depth=model_config.use_dd,
         tokenizer=featurizer.tokenizer,
     )
-    cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
     digest = cache_key(
         {
             "dataset": label,
@@ -270,6 +268,82 @@ def load_kitti_split(
     out.texts = texts
     out.text_features = featurizer.features(keys, texts, cache_dir / f"text_kitti_{digest}.npz")
     return out
+
+
+def model_resolution_texts(builder, split: str, records, model_config, cache_dir) -> dict:
+    """Caption and depth sentences of each example of ``split``, as the model reads them.
+
+    The depth sentences describe the embodied depth the network sees, so they are computed
+    by `ed_jax.model_inputs.model_inputs` at the model's input size (KB crop), as `predict`
+    computes them; so is a caption the builder made with its label captioner, when its config
+    says so. Other captions (from files: another captioner's) are taken as stored. Computed
+    once per data set, split and input size, and cached as JSON (``kitti_texts_<key>.json``).
+
+    Args:
+      builder: the prepared kitti_eigen builder; split: its split.
+      records: the split's records with the stored text fields (images undecoded).
+      model_config: the run's `ModelConfig`.
+      cache_dir: where the texts are cached.
+
+    Returns:
+      {"caption": [N] str, "depth_text": [N] str} ("" for fields switched off and unstored).
+    """
+    fields = tuple(builder.info.features.keys())
+    # Fields switched off need not be stored: they enter T_combined as "".
+    stored = {
+        key: [_text(r[key]) if key in r else "" for r in records]
+        for key in ("caption", "depth_text")
+    }
+    # A data set opened from disk under a custom config name has a generic BuilderConfig: its
+    # captions are then taken as stored (they may be another captioner's).
+    from_labels = getattr(builder.builder_config, "captions", None) == "captioner"
+    if "labels" not in fields or not (model_config.use_dd or (model_config.use_td and from_labels)):
+        return stored
+    key = cache_key(
+        {
+            "dataset": f"kitti_eigen/{builder.builder_config.name}:{builder.version}",
+            "split": split,
+            "n": len(records),
+            "size": list(model_config.image_size),
+            "max_depth": model_config.max_depth,
+            "captions_from_labels": from_labels,
+            "first": _text(records[0]["image_path"]),
+        }
+    )
+    path = pathlib.Path(cache_dir) / f"kitti_texts_{key}.json"
+    if path.is_file():
+        try:
+            cached = read_json_file(path, what="text cache")
+            if all(len(cached.get(k, ())) == len(records) for k in stored):
+                return cached
+        except InputError:
+            pass  # unreadable (a kill mid-write by an old version): computed again
+    keep = ("image", "K", "plane_normal", "plane_offset", "labels")
+    source = builder.as_data_source(
+        split=split,
+        decoders={
+            k: tfds.decode.SkipDecoding() for k in _IMAGE_FEATURES if k in fields and k not in keep
+        },
+    )
+    captions, depth_texts = [], []
+    for index in range(len(source)):
+        example = normalize_example({k: v for k, v in source[index].items() if k in keep})
+        inputs = model_inputs(
+            example["image"],
+            example["K"],
+            example["plane_normal"],
+            example["plane_offset"],
+            example["labels"],
+            dataclasses.replace(model_config, use_td=True, use_dd=True),
+            crop="kb",
+        )
+        captions.append(inputs["caption"] if from_labels else stored["caption"][index])
+        depth_texts.append(inputs["depth_text"])
+    texts = {"caption": captions, "depth_text": depth_texts}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path) as file:
+        file.write(json.dumps(texts).encode("utf-8"))
+    return texts
 
 
 def resize_sparse_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
