@@ -128,3 +128,56 @@ def test_each_step_alone_fits_a_fixed_batch(kind):
     assert all(np.isfinite(losses))
     assert losses[-1] < 0.25 * losses[0], losses
     assert np.mean(losses[-5:]) < 0.3 * np.mean(losses[:5]), losses
+
+
+@pytest.fixture(scope="module")
+def frozen_unread():
+    """Like ``one_device``, with ``optimizer.freeze_unread_on_text_steps`` on."""
+    config = get_config("tiny", {"num_devices": 1, "optimizer.freeze_unread_on_text_steps": True})
+    run = Run(config)
+    state = run.state
+    states = [host_copy(state)]
+    for kind, batch in zip(KINDS, _batches(config), strict=True):
+        state, _ = run.steps(kind, state, batch)
+        states.append(host_copy(state))
+    return config, states
+
+
+def test_a_text_step_can_leave_what_the_text_branch_does_not_read_untouched(frozen_unread):
+    """The decoder's skip projections (and prior gate and gain, unless the text branch has the
+    prior) get a zero gradient on text steps; Adam would still move them by momentum. With
+    ``freeze_unread_on_text_steps`` their values and Adam moments stay bit-identical on text
+    steps, while the rest of the decoder trains."""
+    import optax
+
+    from ed_jax.models.depth_model import text_branch_reads
+
+    config, states = frozen_unread
+
+    def leaves(tree, read: bool):
+        """The leaves the text branch reads (``read``) or does not read, in tree order."""
+        return [
+            np.asarray(v)
+            for p, v in jax.tree_util.tree_leaves_with_path(tree)
+            if text_branch_reads(p, config.model) == read
+        ]
+
+    def equal(a, b, read: bool) -> list[bool]:
+        return [np.array_equal(x, y) for x, y in zip(leaves(a, read), leaves(b, read), strict=True)]
+
+    def moments(state):
+        (adam,) = [s for s in state.opt_states["decoder"] if isinstance(s, optax.ScaleByAdamState)]
+        return adam.mu, adam.nu
+
+    assert len(leaves(states[0].params["decoder"], read=False)) >= 4  # the skip projections
+    for i, kind in enumerate(KINDS):
+        before, after = states[i], states[i + 1]
+        unread = equal(after.params["decoder"], before.params["decoder"], read=False)
+        read = equal(after.params["decoder"], before.params["decoder"], read=True)
+        assert not all(read), (i, kind)  # the rest of the decoder trains on every step
+        if kind == "text":
+            assert all(unread), i
+            for new, old in zip(moments(after), moments(before), strict=True):
+                assert all(equal(new, old, read=False)), i
+        else:
+            assert not any(unread), i  # the image step trains them

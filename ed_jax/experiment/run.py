@@ -76,6 +76,7 @@ class Run:
             learning_rate=lr,
             max_grad_norm=config.optimizer.max_grad_norm,
             mesh=self.mesh,
+            freeze_unread_on_text_steps=config.optimizer.freeze_unread_on_text_steps,
         )
         self._predictors = {}
 

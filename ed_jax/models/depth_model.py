@@ -84,6 +84,23 @@ def parameter_group(path) -> str:
     return PARAMETER_GROUPS[first]
 
 
+def text_branch_reads(path, config: ModelConfig | None) -> bool:
+    """Whether the text branch reads the decoder parameter at state ``path``.
+
+    The text branch decodes z without encoder skips, and without the embodied prior unless
+    ``text_branch_prior``; the parameters of those parts (``skip_projections``,
+    ``prior_gain``, ``prior_gate``) get a structurally zero gradient on a text step, on which
+    Adam's momentum would still move them. The train step leaves them, and their Adam
+    moments, as they are.
+    """
+    names = {str(getattr(key, "key", getattr(key, "name", key))) for key in path}
+    if "skip_projections" in names:
+        return False
+    if names & {"prior_gain", "prior_gate"}:
+        return config is not None and config.text_branch_has_prior
+    return True
+
+
 def rgb_to_unit(image) -> jax.Array:
     """uint8 [B, H, W, 3] → float32 in [0, 1] (float input is assumed in [0, 1])."""
     if image.dtype == jnp.uint8:

@@ -24,13 +24,42 @@ import optax
 from flax import nnx
 
 from ed_jax.errors import InputError
-from ed_jax.models.depth_model import rgb_to_unit
+from ed_jax.models.depth_model import rgb_to_unit, text_branch_reads
 from ed_jax.train import sharding as sharding_lib
 from ed_jax.train.losses import LossConfig, eps_batch_kl_loss, text_kl_loss
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, TrainState, merge_model, split_model
 
 #: Batch entries the steps read: uint8 or [0,1] float RGB, metres, text features.
 BATCH_KEYS = ("image", "depth", "embodied_depth", "text_feature")
+
+
+def _text_branch_mask(decoder_params, config):
+    """Static bool pytree over the decoder's parameters: which ones the text branch reads."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: text_branch_reads(path, config), decoder_params
+    )
+
+
+def _select(take_new, new, old):
+    """Leaf by leaf: ``new`` where ``take_new`` (a static bool pytree) is True, else ``old``."""
+    return jax.tree_util.tree_map(lambda t, a, b: a if t else b, take_new, new, old)
+
+
+def _keep_moments(take_new, new_state, old_state):
+    """``new_state`` with Adam's moments of the leaves not in ``take_new`` taken from
+    ``old_state`` (the step count is per group and advances for all of them)."""
+
+    def is_adam(x):
+        return isinstance(x, optax.ScaleByAdamState)
+
+    def restore(new, old):
+        if is_adam(new):
+            return new._replace(
+                mu=_select(take_new, new.mu, old.mu), nu=_select(take_new, new.nu, old.nu)
+            )
+        return new
+
+    return jax.tree_util.tree_map(restore, new_state, old_state, is_leaf=is_adam)
 
 
 def _clip_by_global_norm(grads, max_norm: float):
@@ -66,6 +95,7 @@ def make_train_steps(
     learning_rate: Callable,
     max_grad_norm: float = 1.0,
     mesh: jax.sharding.Mesh | None = None,
+    freeze_unread_on_text_steps: bool = False,
 ) -> TrainSteps:
     """Builds and jit-compiles (lazily, once per input shape) the two steps.
 
@@ -78,6 +108,8 @@ def make_train_steps(
       max_grad_norm: one global-norm clip over the updated groups per step.
       mesh: data-parallel mesh; when given, the batch is sharded over ``data`` and the
         state kept replicated (inputs must already be placed, see ``sharding``).
+      freeze_unread_on_text_steps: on text steps, keep the decoder parameters the text
+        branch does not read (``text_branch_reads``) and their Adam moments bit-identical.
 
     Returns:
       :class:`TrainSteps`.
@@ -114,6 +146,7 @@ def make_train_steps(
                 return forward(kind, {**frozen, **trainable}, state.rest, batch, key)
 
             trainable = {g: state.params[g] for g in trainable_groups}
+            model_config = getattr(merge_model(graphdef, state.params, state.rest), "config", None)
             grads, (metrics, new_rest) = jax.grad(loss_fn, has_aux=True)(trainable)
             grads, grad_norm = _clip_by_global_norm(grads, max_grad_norm)
             lr = learning_rate(state.step)
@@ -123,6 +156,11 @@ def make_train_steps(
                 updates, new_opt[g] = optimizer.update(grads[g], state.opt_states[g], trainable[g])
                 updates = jax.tree_util.tree_map(lambda u: -lr * u, updates)
                 new_params[g] = optax.apply_updates(trainable[g], updates)
+                if freeze_unread_on_text_steps and kind == "text" and g == "decoder":
+                    # Parameters the text branch does not read keep their values and moments.
+                    reads = _text_branch_mask(trainable[g], model_config)
+                    new_params[g] = _select(reads, new_params[g], trainable[g])
+                    new_opt[g] = _keep_moments(reads, new_opt[g], state.opt_states[g])
             metrics = {**metrics, "grad_norm": grad_norm, "learning_rate": lr}
             new_state = state.replace(
                 step=state.step + 1, params=new_params, rest=new_rest, opt_states=new_opt

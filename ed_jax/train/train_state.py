@@ -93,6 +93,12 @@ class OptimizerConfig:
     eps: float = 1e-6
     weight_decay: float = 0.0
     max_grad_norm: float = 1.0
+    # On a text step, leave the decoder parameters the text branch never reads (skip
+    # projections; prior gate and gain unless text_branch_prior) and their Adam moments
+    # untouched, instead of letting momentum move them on a zero gradient. Off by default:
+    # on the demo (small, seed 0, 300 steps) it scored test abs_rel 0.1307 against 0.1223
+    # (docs/results.md); one seed, so not yet a verdict.
+    freeze_unread_on_text_steps: bool = False
 
     def __post_init__(self):
         if self.learning_rate < 0 or self.end_learning_rate < 0:
