@@ -10,6 +10,7 @@ object layout.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import glob
 import pathlib
 from collections.abc import Iterator
@@ -100,6 +101,11 @@ def _video_frames(path: pathlib.Path) -> Iterator[Frame]:
         raise InputError(f"--image {str(path)!r}: the video holds no readable frame")
 
 
+@functools.lru_cache(maxsize=16)
+def _raw_calibration(date_dir: pathlib.Path) -> KittiCalibration:
+    return read_kitti_raw_calibration(date_dir)
+
+
 def kitti_calibration_for(image: str | pathlib.Path) -> KittiCalibration:
     """The calibration of a KITTI image: raw layout ``<date>/<drive>/image_02/data/x.png``
     (``<date>/calib_cam_to_cam.txt``) or object layout ``.../image_2/x.png``
@@ -111,7 +117,7 @@ def kitti_calibration_for(image: str | pathlib.Path) -> KittiCalibration:
     image = pathlib.Path(image)
     for parent in image.parents:
         if (parent / "calib_cam_to_cam.txt").is_file():
-            return read_kitti_raw_calibration(parent)
+            return _raw_calibration(parent)  # one date folder serves all its drives' frames
     object_calib = image.parent.parent / "calib" / f"{image.stem}.txt"
     if object_calib.is_file():
         return read_kitti_object_calibration(object_calib)

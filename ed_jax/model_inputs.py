@@ -14,8 +14,6 @@ synthetic roads) and for data-set builders that store these fields.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import cv2
 import numpy as np
 
@@ -193,10 +191,3 @@ def model_inputs(
             tokenizer=tokenizer,
         )
     return out
-
-
-def stack_inputs(items: list[Mapping]) -> dict[str, np.ndarray]:
-    """[N, ...] arrays of a list of `model_inputs` results (strings as [N] str arrays)."""
-    if not items:
-        raise InputError("items must hold at least one model_inputs result, got none")
-    return {key: np.asarray([item[key] for item in items]) for key in items[0]}

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 import time
+import typing
 
 import cv2
 import jax
@@ -35,22 +36,29 @@ from ed_jax.text.text_features import encode_texts
 _SEGMENTERS: dict = {}
 
 
-def read_camera(path: pathlib.Path, camera_height: float):
-    """(K [3,3], plane normal [3], offset, (H, W) or None) from a camera or calibration file."""
+class Camera(typing.NamedTuple):
+    """A camera as the model inputs need it.
+
+    Attributes:
+      K: [3, 3] intrinsics, pixels; plane_normal: [3] unit ground normal in the camera frame;
+      plane_offset: camera height above that plane, metres; image_hw: (H, W) the intrinsics
+      are for, or None when the source does not say.
+    """
+
+    K: np.ndarray
+    plane_normal: np.ndarray
+    plane_offset: float
+    image_hw: tuple[int, int] | None
+
+
+def read_camera(path: pathlib.Path, camera_height: float) -> Camera:
+    """The `Camera` of a camera JSON file, a KITTI object calibration file or a raw date folder."""
     path = pathlib.Path(path)
-    # KITTI heights are given in the rectified camera-0 frame; the plane is moved into
-    # image_02's frame (X2 = X0 + cam2_offset), as embodied_eval and the KITTI builder do.
     if path.is_dir():
-        calib = geometry.read_kitti_raw_calibration(path)
-        n, h = nominal_plane(calib.cam2_offset, height=camera_height)
-        return np.asarray(calib.K), np.asarray(n), float(h), calib.image_size
+        return camera_of(geometry.read_kitti_raw_calibration(path), camera_height)
     if path.suffix.lower() == ".json":
-        spec = geometry.read_camera_file(path)
-        n, h = spec.plane()
-        return spec.K, n, h, (spec.image_height, spec.image_width)
-    calib = geometry.read_kitti_object_calibration(path)
-    n, h = nominal_plane(calib.cam2_offset, height=camera_height)
-    return np.asarray(calib.K), np.asarray(n), float(h), calib.image_size
+        return camera_of(geometry.read_camera_file(path), camera_height)
+    return camera_of(geometry.read_kitti_object_calibration(path), camera_height)
 
 
 def image_segmenter(spec: str = "espnetv2"):
@@ -261,17 +269,22 @@ class DepthEstimator:
         return Prediction(depth=depth, std=std, embodied_depth=embodied, inputs=inputs)
 
 
-def camera_of(camera, camera_height: float = 1.65):
-    """(K [3,3], plane normal [3], offset m, (H, W) or None) of a CameraSpec, a
-    KittiCalibration, or a path to a camera JSON / KITTI calibration file or date folder."""
+def camera_of(camera, camera_height: float = 1.65) -> Camera:
+    """The `Camera` of a `Camera` (returned as is), a CameraSpec, a KittiCalibration (the
+    camera ``camera_height`` metres above a level road), or a path to a camera JSON / KITTI
+    calibration file or date folder."""
     if not camera_height > 0:
         raise InputError(f"camera height must be > 0, got {camera_height}")
+    if isinstance(camera, Camera):
+        return camera
     if isinstance(camera, geometry.CameraSpec):
         n, h = camera.plane()
-        return camera.K, n, h, (camera.image_height, camera.image_width)
+        return Camera(camera.K, n, h, (camera.image_height, camera.image_width))
     if isinstance(camera, geometry.KittiCalibration):
+        # KITTI heights are given in the rectified camera-0 frame; the plane is moved into
+        # image_02's frame (X2 = X0 + cam2_offset), as embodied_eval and the KITTI builder do.
         n, h = nominal_plane(camera.cam2_offset, height=camera_height)
-        return np.asarray(camera.K), np.asarray(n), float(h), camera.image_size
+        return Camera(np.asarray(camera.K), np.asarray(n), float(h), camera.image_size)
     if isinstance(camera, str | pathlib.Path):
         return read_camera(pathlib.Path(camera), camera_height)
     raise InputError(

@@ -62,18 +62,24 @@ def predict_frames(args, log=print) -> dict:
     else:
         out = output_directory(out, what="--out")
     preview = PreviewVideo(args.preview) if args.preview else None
-    labels = []  # read once, after the first frame's camera (errors in the order given)
+    # The --camera file and the --labels map are read once, when the first frame needs them
+    # (so their errors come after the image's, camera before labels).
+    once: dict = {}
 
     def prepare(item):
         """(name, frame) of a readable frame; InputError when it cannot be used."""
         if item.rgb is None:
             raise InputError(item.error)
-        camera = args.camera or kitti_calibration_for(item.path)
-        camera_of(camera, args.camera_height)  # the camera is checked before the labels
-        if args.labels and not labels:
-            labels.append(read_label_png(args.labels))
+        if args.camera:
+            if "camera" not in once:
+                once["camera"] = camera_of(args.camera, args.camera_height)
+            camera = once["camera"]
+        else:
+            camera = camera_of(kitti_calibration_for(item.path), args.camera_height)
+        if args.labels and "labels" not in once:
+            once["labels"] = read_label_png(args.labels)
         frame = make_frame(
-            item.rgb, camera, labels=labels[0] if labels else None, segmenter=args.segmenter,
+            item.rgb, camera, labels=once.get("labels"), segmenter=args.segmenter,
             camera_height=args.camera_height,
         )  # fmt: skip
         return item.name, frame

@@ -16,11 +16,10 @@ def read_run_config(workdir) -> ExperimentConfig:
     config_path = pathlib.Path(workdir) / "config.json"
     if not config_path.is_file():
         raise InputError(f"{config_path} not found: is {str(workdir)!r} a training workdir?")
+    data = read_json_file(config_path, what="run config")  # its errors name the file
     try:
-        return config_from_dict(read_json_file(config_path, what="run config"))
+        return config_from_dict(data)
     except InputError as error:
-        if str(config_path) in str(error):
-            raise
         raise InputError(f"run config {str(config_path)!r}: {error}") from None
 
 

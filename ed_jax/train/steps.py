@@ -146,7 +146,6 @@ def make_train_steps(
                 return forward(kind, {**frozen, **trainable}, state.rest, batch, key)
 
             trainable = {g: state.params[g] for g in trainable_groups}
-            model_config = getattr(merge_model(graphdef, state.params, state.rest), "config", None)
             grads, (metrics, new_rest) = jax.grad(loss_fn, has_aux=True)(trainable)
             grads, grad_norm = _clip_by_global_norm(grads, max_grad_norm)
             lr = learning_rate(state.step)
@@ -158,7 +157,8 @@ def make_train_steps(
                 new_params[g] = optax.apply_updates(trainable[g], updates)
                 if freeze_unread_on_text_steps and kind == "text" and g == "decoder":
                     # Parameters the text branch does not read keep their values and moments.
-                    reads = _text_branch_mask(trainable[g], model_config)
+                    model = merge_model(graphdef, state.params, state.rest)  # traced once
+                    reads = _text_branch_mask(trainable[g], getattr(model, "config", None))
                     new_params[g] = _select(reads, new_params[g], trainable[g])
                     new_opt[g] = _keep_moments(reads, new_opt[g], state.opt_states[g])
             metrics = {**metrics, "grad_norm": grad_norm, "learning_rate": lr}
