@@ -7,6 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
+EXPORT_LOCK := requirements-export.lock
 # The lock is written by uv's resolver; pinned so that `make lock` is reproducible too.
 UV_VERSION := 0.13.15
 # XLA's CPU runtime writes every step's temporaries into freshly allocated memory, and on this
@@ -20,11 +21,17 @@ export GLIBC_TUNABLES ?= glibc.malloc.hugetlb=1
 # --require-hashes: every file pip downloads must match the lock. --no-deps + --no-build-isolation
 # for the project itself: its dependencies and its build backend (setuptools) come from the lock,
 # not from whatever PyPI serves on the day.
-$(STAMP): $(LOCK) pyproject.toml
+# jax2onnx comes from its own hashed file, without its requirements (see requirements-export.lock
+# for why); `pip check` then judges every other package strictly and only jax2onnx's own
+# unmet pins are let through.
+$(STAMP): $(LOCK) $(EXPORT_LOCK) pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m pip install -q --require-hashes --no-deps -r $(EXPORT_LOCK)
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
-	$(PY) -m pip check
+	$(PY) -m pip check > $(VENV)/pip-check.txt || true
+	@if grep -v -e '^jax2onnx ' -e '^No broken requirements found' $(VENV)/pip-check.txt; then \
+	  echo "pip check: broken requirements above"; exit 1; fi
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -38,14 +45,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
 
-# The dependencies of pyproject.toml (with the dev extra) and of its build system, resolved
+# The dependencies of pyproject.toml (with the dev and export extras) and of its build system, resolved
 # afresh for CPython 3.11 on Linux; uv runs from a throwaway environment so the lock does not
 # depend on what .venv holds.
 lock:
 	rm -rf $(VENV)-uv && $(PYTHON) -m venv $(VENV)-uv
 	$(VENV)-uv/bin/python -m pip install -q uv==$(UV_VERSION)
 	$(PYTHON) -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['build-system']['requires']))" \
-	  | $(VENV)-uv/bin/uv pip compile pyproject.toml - --extra dev --generate-hashes \
+	  | $(VENV)-uv/bin/uv pip compile pyproject.toml - --extra dev --extra export --generate-hashes \
 	      --python-version 3.11 --python-platform x86_64-manylinux_2_28 --no-header -o $(LOCK)
 	rm -rf $(VENV)-uv
 	@echo "$(LOCK) refreshed: review 'git diff $(LOCK)', then 'make test' and 'make demo'"

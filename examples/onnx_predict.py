@@ -1,7 +1,7 @@
 """Metric depth of one image from an exported ONNX model, the network run by onnxruntime.
 
     python examples/onnx_predict.py --model model.onnx --image frame.png \
-        --camera 2011_09_26/ --labels labels.png --out depth.png
+        --camera 2011_09_26/ --out depth.png [--labels labels.png | --segmenter onnx:PATH]
 
 What each part needs:
 
@@ -10,7 +10,8 @@ What each part needs:
 - its inputs, built as in training: ``ed_jax`` (with its own dependencies: jax, opencv,
   numba, tokenizers, ...). `ed_jax.predict.read_frame` reads the image, the camera (JSON
   camera file, KITTI object calibration or KITTI raw date folder) and the Cityscapes labels
-  (``--labels`` PNG, or ``--segmenter onnx:PATH``, itself run by onnxruntime);
+  (``--labels`` PNG, or a segmenter run by onnxruntime: ``--segmenter espnetv2``, the default,
+  is the ESPNetv2 model that ships inside ed_jax; ``onnx:PATH`` any other);
   `ed_jax.predict.frame_inputs` resizes the image to the model's size and computes the
   embodied depth (and, for a model with text, the caption and depth sentences) there.
 - the text feature, for a model with text (``uses_text`` in ``model.onnx.json``): the run's
@@ -52,21 +53,19 @@ def _frame_without_labels(image, camera, camera_height: float) -> dict:
     return {"rgb": rgb, "K": K, "plane_normal": normal, "plane_offset": offset, "labels": None}
 
 
-def predict(model, image, camera, *, labels=None, segmenter=None, camera_height=1.65) -> dict:
+def predict(
+    model, image, camera, *, labels=None, segmenter="espnetv2", camera_height=1.65
+) -> dict:
     """{"depth": float32 [H, W] metres at the image's size, "inputs": the model inputs}."""
     meta = read_sidecar(model)
     if meta.get("format") != "onnx":
         raise InputError(f"--model {str(model)!r}: its sidecar says format {meta.get('format')!r}")
     config = config_from_dict(meta["config"])
-    if labels or segmenter:
+    if config.model.use_esd or config.model.uses_text:
         frame = read_frame(
             image, camera, labels=labels, segmenter=segmenter, camera_height=camera_height
         )
-    elif config.model.use_esd or config.model.uses_text:
-        raise InputError(
-            "give --labels PNG or --segmenter onnx:PATH: the model reads embodied depth or text"
-        )
-    else:
+    else:  # an image-only model (Table 6 row 1): no labels needed, none computed
         frame = _frame_without_labels(image, camera, camera_height)
     featurizer = None
     if meta["uses_text"]:
@@ -99,7 +98,11 @@ def main(argv=None) -> int:
     parser.add_argument("--camera", required=True, help="camera JSON or KITTI calibration")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--labels", help="Cityscapes label-id PNG")
-    group.add_argument("--segmenter", help="onnx:PATH of a Cityscapes segmenter")
+    group.add_argument(
+        "--segmenter",
+        default="espnetv2",
+        help="espnetv2 (bundled, default) or onnx:PATH of a Cityscapes segmenter",
+    )
     parser.add_argument("--out", required=True, help="uint16 depth PNG (metres × 256)")
     parser.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI files)")
     args = parser.parse_args(argv)

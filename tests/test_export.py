@@ -169,6 +169,37 @@ def test_the_example_runs_the_onnx_model_on_a_kitti_frame(
     assert np.abs(png / 256.0 - expected).max() <= 1e-3 + 0.5 / 256
 
 
+def test_the_example_agrees_with_experiments_predict_end_to_end(
+    trained, onnx_model, tmp_path, capsys, monkeypatch
+):
+    """The same frame and camera, no other file: both segment it with the bundled ESPNetv2,
+    build the inputs and resize the depth back; only the network differs (onnxruntime vs JAX)."""
+    from experiments import predict as predict_script
+
+    monkeypatch.delenv("ED_JAX_TRACEBACK", raising=False)
+    samples = require_shared("data", "kitti_samples")
+    image, camera = samples / FRAME, samples / "raw/2011_09_26"
+    onnx_png, jax_png = tmp_path / "onnx.png", tmp_path / "jax.png"
+    argv = ["--model", str(onnx_model), "--image", str(image), "--camera", str(camera),
+            "--out", str(onnx_png)]  # fmt: skip
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(_load_example("onnx_predict").main, argv)
+    assert exit_info.value.code == 0, capsys.readouterr().err
+    argv = ["--image", str(image), "--camera", str(camera), "--checkpoint", str(trained[0]),
+            "--out", str(jax_png), "--npy", "--no-progress"]  # fmt: skip
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(predict_script.main, argv)
+    assert exit_info.value.code == 0, capsys.readouterr().err
+    onnx_depth = _load_example("onnx_predict").predict(onnx_model, image, camera)["depth"]
+    jax_depth = np.load(jax_png.with_suffix(".npy"), allow_pickle=False)
+    assert onnx_depth.shape == jax_depth.shape == (375, 1242)
+    assert np.abs(onnx_depth - jax_depth).max() <= 1e-3
+    import cv2
+
+    pngs = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(int) for p in (onnx_png, jax_png)]
+    assert np.abs(pngs[0] - pngs[1]).max() <= 1  # one 1/256 m step where rounding differs
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
