@@ -3,7 +3,8 @@
 KITTI (default)::
 
     python -m experiments.embodied_eval --kitti-root DIR \\
-        [--labels-root DIR | --segmenter espnetv2|onnx:PATH] [--plane nominal|calib|lidar] \\
+        [--labels-root DIR | --segmenter espnetv2|onnx:PATH] \\
+        [--plane nominal|calib|lidar|estimated] \\
         --out results.json [--figures DIR]
 
 DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
@@ -16,8 +17,11 @@ DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
 KITTI (``data_pipelines.kitti.embodied_eval``): discovers every frame under ``--kitti-root``
 in the KITTI raw and object layouts (see ``data_pipelines.kitti.frames``), segments it
 (label maps at the same relative path under ``--labels-root``, or an ONNX model) and takes
-the plane from a nominal mounting (``nominal``), the road calibration (``calib``) or a
-RANSAC fit to the LiDAR (``lidar``); ground truth 0 < gt <= 80 m by default.
+the plane from a nominal mounting (``nominal``), the road calibration (``calib``), a
+robust RANSAC fit to the LiDAR (``lidar``, an oracle) or the nominal mounting corrected
+from the image's road labels (``estimated``: ``ed_jax.embodied.plane_estimation``, the
+nominal plane where not confident; each frame's ``plane`` then holds ``pitch_deg``,
+``roll_deg``, ``height_m`` and ``fallback``); ground truth 0 < gt <= 80 m by default.
 
 DDAD (``data_pipelines.ddad.embodied_eval``, also run by ``experiments.ddad_embodied``):
 every camera image of the split; the plane of each camera comes from its extrinsics
@@ -89,7 +93,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument(
         "--plane",
         choices=sorted(set(DATASET_PLANES["kitti"]) | set(DATASET_PLANES["ddad"])),
-        help="kitti: nominal (default), calib or lidar; ddad: extrinsics (default) or lidar",
+        help="kitti: nominal (default), calib, lidar or estimated; ddad: extrinsics (default) "
+        "or lidar",
     )
     parser.add_argument("--out", required=True, type=pathlib.Path)
     parser.add_argument("--figures", type=pathlib.Path)

@@ -189,10 +189,36 @@ def test_lidar_plane_beats_the_papers_road_accuracy(samples, tmp_path):
     eight = [f for f in results["frames"] if f["group"] in ("object", DRIVE)]
     assert len(eight) == 8 and all(f["plane"]["source"] == "lidar" for f in eight)
     road = [f["stages"]["road"] for f in eight]
-    within_10 = sum(s["within_10"] * s["pixels"] for s in road) / sum(s["pixels"] for s in road)
-    assert within_10 >= 0.93
+    pixels = sum(s["pixels"] for s in road)
+    within_5 = sum(s["within_5"] * s["pixels"] for s in road) / pixels
+    within_10 = sum(s["within_10"] * s["pixels"] for s in road) / pixels
+    # Measured 0.879 / 0.955 (the fixed 5 cm RANSAC band gave 0.854 / 0.940).
+    assert within_5 >= 0.87 and within_10 >= 0.95
     for f in eight:  # fitted planes are plausible KITTI mountings (README: 1.55-1.71 m)
         assert 1.5 < f["plane"]["height"] < 1.8 and abs(f["plane"]["pitch_deg"]) < 3
+
+
+def test_estimated_plane_records_its_estimate_and_falls_back_to_nominal(
+    samples, tmp_path, nominal_results
+):
+    out = tmp_path / "estimated.json"
+    embodied_eval.main(
+        ["--kitti-root", str(samples), "--labels-root", str(samples / "labels_espnetv2"),
+         "--plane", "estimated", "--out", str(out)]
+    )  # fmt: skip
+    results = json.loads(out.read_text())
+    assert results["config"]["plane"] == "estimated"
+    nominal = {f["id"]: f for f in nominal_results["frames"]}
+    for frame in results["frames"]:
+        plane = frame["plane"]
+        assert {"pitch_deg", "roll_deg", "height_m", "fallback"} <= set(plane)
+        assert plane["height_m"] == pytest.approx(plane["height"], abs=1e-3)
+        if plane["fallback"]:  # not confident: exactly the nominal plane and its numbers
+            assert plane["source"] == "nominal (estimate not confident)" and plane["reason"]
+            assert plane["normal"] == nominal[frame["id"]]["plane"]["normal"]
+            assert frame["stages"] == nominal[frame["id"]]["stages"]
+        else:
+            assert plane["source"] == "estimated"
 
 
 def test_calib_plane_skips_frames_without_a_road_transform(samples, tmp_path):

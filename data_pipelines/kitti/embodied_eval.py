@@ -7,8 +7,11 @@ of each frame from one of :data:`KITTI_PLANES`:
 * ``nominal``: a fixed mounting (1.65 m under rectified camera 0 by default, optional
   pitch and roll), moved to image_02's origin;
 * ``calib``: KITTI road's ``Tr_cam_to_road`` (frames without it are skipped);
-* ``lidar``: a RANSAC plane through the ground-truth points on road pixels (an oracle
-  diagnostic, not a camera-only method; falls back to the nominal plane when too few).
+* ``lidar``: a robust RANSAC plane through the ground-truth points on road pixels (an
+  oracle diagnostic, not a camera-only method; falls back to the nominal plane when too few);
+* ``estimated``: the nominal plane corrected from the image's road labels
+  (``ed_jax.embodied.plane_estimation``; the nominal plane when not confident). Its
+  per-frame ``plane`` record adds ``height_m``, ``fallback`` and ``reason``.
 
 The scoring is :func:`ed_jax.embodied.evaluation.evaluate_prepared`, shared with DDAD.
 """
@@ -30,6 +33,7 @@ from ed_jax.embodied.plane_choice import (
     lidar_plane,
     nominal_plane,
 )
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.embodied.segmenter import LabelFileSegmenter, OnnxSegmenter, Segmenter
 from ed_jax.errors import InputError
 
@@ -80,7 +84,7 @@ def choose_plane(
     roll_deg: float = 0.0,
     max_depth: float = KITTI_MAX_DEPTH,
     seed: int = 0,
-) -> tuple[np.ndarray, float, str] | None:
+) -> tuple[np.ndarray, float, str, dict | None] | None:
     """The road plane of one KITTI frame in image_02's frame, or None to skip the frame.
 
     Args:
@@ -95,15 +99,18 @@ def choose_plane(
         seed: RANSAC seed of ``plane="lidar"``.
 
     Returns:
-        (normal [3] towards the road, offset in metres, source), or None for ``calib`` on a
-        frame without ``Tr_cam_to_road``. ``source`` is the plane used: "nominal", "calib",
-        "lidar" or "nominal (lidar fit failed)".
+        (normal [3] towards the road, offset in metres, source, estimate), or None for
+        ``calib`` on a frame without ``Tr_cam_to_road``. ``source`` is the plane used:
+        "nominal", "calib", "lidar", "nominal (lidar fit failed)", "estimated" or "nominal
+        (estimate not confident)"; ``estimate`` is ``PlaneEstimate.description()`` for
+        ``plane="estimated"`` ({"pitch_deg", "roll_deg", "height_m", "fallback", ...}), else
+        None.
     """
     offset2 = frame.calibration.cam2_offset
     if plane == "calib":
         if frame.camera_to_road is None:
             return None
-        return (*calib_plane(frame.camera_to_road, offset2), "calib")
+        return (*calib_plane(frame.camera_to_road, offset2), "calib", None)
     if plane == "lidar":
         fitted = lidar_plane(
             frame.calibration.K,
@@ -113,11 +120,16 @@ def choose_plane(
             max_depth=max_depth,
         )
         if fitted is not None:
-            return (*fitted, "lidar")
+            return (*fitted, "lidar", None)
     normal, offset = nominal_plane(
         offset2, height=camera_height, pitch_deg=pitch_deg, roll_deg=roll_deg
     )
-    return normal, offset, "nominal" if plane == "nominal" else "nominal (lidar fit failed)"
+    if plane == "estimated":
+        estimate = estimate_plane(labels, frame.calibration.K, normal, offset, groups=groups)
+        source = "nominal (estimate not confident)" if estimate.fallback else "estimated"
+        return estimate.normal, estimate.offset, source, estimate.description()
+    source = "nominal" if plane == "nominal" else "nominal (lidar fit failed)"
+    return normal, offset, source, None
 
 
 def prepare_kitti_frames(
@@ -157,7 +169,10 @@ def prepare_kitti_frames(
         if choice is None:
             skipped.append({"id": frame.frame_id, "reason": "no Tr_cam_to_road in calibration"})
             continue
-        normal, offset, source = choice
+        normal, offset, source, estimate = choice
+        extra = {"ground_truth": frame.gt_kind}
+        if estimate is not None:
+            extra["plane_estimate"] = estimate
         yield PreparedFrame(
             frame_id=frame.frame_id,
             group=frame.group,
@@ -168,7 +183,7 @@ def prepare_kitti_frames(
             normal=normal,
             offset=offset,
             plane_source=source,
-            extra={"ground_truth": frame.gt_kind},
+            extra=extra,
         )
 
 
@@ -227,4 +242,6 @@ def evaluate_kitti_frames(
     evaluation = evaluate_prepared(
         prepared, max_depth=max_depth, fill=fill, groups=groups, figures=figures, log=log
     )
+    for record in evaluation["frames"]:  # the estimate's own fields join its plane record
+        record["plane"].update(record.pop("plane_estimate", {}))
     return {**evaluation, "skipped": skipped}

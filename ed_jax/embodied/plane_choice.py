@@ -1,4 +1,5 @@
-"""Which ground plane the embodied depth uses: nominal, calibrated, or fitted to LiDAR.
+"""Which ground plane the embodied depth uses: nominal, calibrated, fitted to LiDAR, or
+estimated from the image (``ed_jax.embodied.plane_estimation``).
 
 All planes are returned in the frame of the camera whose image is labelled (KITTI image_02):
 KITTI states heights and road planes in the rectified camera-0 frame, and image_02's frame is
@@ -8,23 +9,20 @@ n·X₂ = h + n·cam2_offset.
 
 from __future__ import annotations
 
-import functools
 import math
 
-import jax
 import numpy as np
 
 from ed_jax.errors import InputError
 from ed_jax.geometry import (
-    fit_plane_least_squares,
-    fit_plane_ransac,
+    fit_plane_robust,
     plane_from_camera_to_road,
     plane_from_height_pitch_roll,
     translate_plane,
     unproject_pixels,
 )
 
-PLANE_CHOICES = ("nominal", "calib", "lidar")
+PLANE_CHOICES = ("nominal", "calib", "lidar", "estimated")
 KITTI_CAMERA_HEIGHT = 1.65  # metres above the road, rectified camera-0 frame (KITTI setup)
 
 
@@ -61,34 +59,35 @@ def calib_plane(camera_to_road, cam2_offset=(0.0, 0.0, 0.0)) -> tuple[np.ndarray
     return _as_numpy(*translate_plane(normal, offset, np.asarray(cam2_offset, np.float64)))
 
 
-@functools.partial(jax.jit, static_argnames=("threshold", "iterations"))
-def _ransac(points, valid, key, *, threshold, iterations):
-    return fit_plane_ransac(points, key, threshold=threshold, iterations=iterations, valid=valid)
-
-
-# RANSAC runs on a fixed number of points (subsampled or padded) so it compiles once.
-_RANSAC_POINTS = 4096
-
-
 def lidar_plane(
     K,
     sparse_depth: np.ndarray,
     road_mask: np.ndarray,
     *,
     seed: int = 0,
-    threshold: float = 0.05,
+    sigma_multiple: float = 3.0,
+    min_sigma: float = 0.02,
     iterations: int = 256,
     min_points: int = 100,
     max_depth: float = 80.0,
 ) -> tuple[np.ndarray, float] | None:
-    """RANSAC plane through the LiDAR points that land on road pixels of one frame.
+    """Robust plane through *all* the LiDAR points that land on road pixels of one frame.
+
+    ``geometry.fit_plane_robust``: RANSAC finds the dominant plane, then least squares
+    refits it to the points within ``sigma_multiple`` × the points' own measured scatter
+    σ. (A fixed 5 cm inlier band, about 1–3σ of KITTI road points, made the plane depend
+    on which slab of the road RANSAC drew: road within 10 % moved by up to 0.03 per frame
+    with the seed; docs/embodied_depth.md has the measurement.) The relative depth error of
+    the plane at a road pixel is about the point's distance to the plane over the camera
+    height at any range, so an unweighted orthogonal fit is the right one.
 
     Args:
         K: [3, 3] intrinsics of the image.
         sparse_depth: [H, W] z-depth metres, 0 = no point.
         road_mask: [H, W] bool road pixels (from the segmentation).
         seed: RANSAC seed (results are deterministic).
-        threshold: inlier distance, metres.
+        sigma_multiple: inlier band in units of the measured scatter σ.
+        min_sigma: floor of σ, metres (about the Velodyne HDL-64E's range noise).
         iterations: RANSAC hypotheses.
         min_points: fewer road points than this -> None.
         max_depth: points farther than this are not used, metres.
@@ -110,26 +109,15 @@ def lidar_plane(
         return None
     uv = np.stack([cols, rows], -1).astype(np.float32)  # pixel (u, v) = (column, row)
     points = np.asarray(unproject_pixels(np.asarray(K, np.float32), uv, sparse_depth[rows, cols]))
-    # Hypotheses are scored on a fixed-size random subset (one compiled RANSAC for any N) ...
-    rng = np.random.default_rng(seed)
-    subset = points
-    if len(points) > _RANSAC_POINTS:
-        subset = points[np.sort(rng.choice(len(points), _RANSAC_POINTS, replace=False))]
-    padded = np.zeros((_RANSAC_POINTS, 3), np.float32)
-    padded[: len(subset)] = subset
-    valid = np.zeros(_RANSAC_POINTS, bool)
-    valid[: len(subset)] = True
-    normal, offset, _ = _ransac(
-        padded, valid, jax.random.key(seed), threshold=float(threshold), iterations=iterations
+    normal, offset, inliers, _ = fit_plane_robust(
+        points,
+        seed,
+        sigma_multiple=float(sigma_multiple),
+        min_sigma=float(min_sigma),
+        iterations=iterations,
     )
-    # ... and the winner is refined by least squares on its inliers among *all* road points
-    # (twice: the refined plane re-selects its inliers), so the result no longer depends on
-    # which subset was drawn.
-    for _ in range(2):
-        inliers = np.abs(points @ np.asarray(normal) - float(offset)) < threshold
-        if inliers.sum() < min_points:
-            break
-        normal, offset = fit_plane_least_squares(points[inliers])
+    if int(np.sum(inliers)) < min_points:
+        return None
     normal, offset = _as_numpy(normal, offset)
     if not (np.isfinite(offset) and 0.2 < offset < 5.0 and normal[1] > math.cos(math.radians(30))):
         return None

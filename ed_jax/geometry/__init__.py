@@ -41,7 +41,11 @@ from ed_jax.geometry.kitti_calibration import (
 )
 from ed_jax.geometry.lidar import project_velodyne, read_velodyne_bin
 from ed_jax.geometry.plane_depth import horizon_row, plane_depth, plane_range
-from ed_jax.geometry.plane_fit import fit_plane_least_squares, fit_plane_ransac
+from ed_jax.geometry.plane_fit import (
+    fit_plane_least_squares,
+    fit_plane_ransac,
+    fit_plane_robust,
+)
 from ed_jax.geometry.rays import (
     depth_to_points,
     pixel_grid,
@@ -62,6 +66,7 @@ __all__ = [
     "depth_to_points",
     "fit_plane_least_squares",
     "fit_plane_ransac",
+    "fit_plane_robust",
     "horizon_row",
     "invert_intrinsics",
     "kb_crop_offsets",
