@@ -88,6 +88,8 @@ class ExampleTransform:
         elif self.crop == "center":
             example = augment.center_crop(example, self.crop_size)
         if self.train and self.flip and flip_draw < 0.5:
+            if "text_feature" in self.keys and "text_feature" in example:
+                check_flippable_text(example)
             example = augment.horizontal_flip(example)
         image = augment.to_float_image(example["image"])
         if self.train and self.color:
@@ -103,6 +105,21 @@ class ExampleTransform:
                 out[key] = np.ascontiguousarray(value)
         out["valid"] = np.bool_(True)
         return out
+
+
+def check_flippable_text(example: dict[str, Any]) -> None:
+    """Raises unless an example with a text feature also carries its mirrored counterpart.
+
+    A text feature encodes "on the left" / "on the right": the mirrored image needs the
+    feature of its own text (``text_feature_flipped``, which `augment.horizontal_flip` swaps
+    in), never the original's.
+    """
+    if "text_feature_flipped" not in example:
+        raise InputError(
+            "example has a 'text_feature' but no 'text_feature_flipped': a horizontal flip "
+            "would pair the mirrored image with text that says left for right; give the "
+            "source the feature of the mirrored example's text, or flip=False"
+        )
 
 
 # Depth-like keys; stored as uint16 they are KITTI's encoding (metres × 256, 0 = invalid).
@@ -214,7 +231,9 @@ def make_input_pipeline(
         "center", or "kb+random" (KB crop, then the random/centre crop; BTS's KITTI recipe).
       crop_size: (h, w) for the random and centre crops.
       flip: horizontal flip with probability 1/2 when training (mirrors depth, labels,
-        embodied depth, the principal point and the plane normal's x).
+        embodied depth, the principal point and the plane normal's x, and swaps every field
+        ``<key>_flipped`` with ``<key>``: a flipped example with a ``text_feature`` must carry
+        ``text_feature_flipped``, the feature of the mirrored example's text).
       color: gamma, brightness and per-channel colour jitter when training.
       derived: "cached" (use the stored embodied depth / text), "on_the_fly" (compute them
         here with `ed_jax.embodied` / `ed_jax.text` where absent) or "none".
@@ -252,6 +271,14 @@ def make_input_pipeline(
     if len(source) < 1:
         raise InputError("source must hold at least one example")
     keys = tuple(keys)
+    if train and crop in ("random", "kb+random") and "text_feature" in keys:
+        # The text (and so its feature) describes the whole frame: a random crop can cut
+        # the objects it names out of view. No source trains that way (docs/language.md).
+        raise InputError(
+            f"crop={crop!r} with 'text_feature' in keys: a random crop can cut out the "
+            "objects the cached text describes; crop before computing the text (KITTI: "
+            "KittiExamples) and use crop=None, 'kb' or 'center'"
+        )
     if derived == "none":
         keys = tuple(k for k in keys if k not in ("embodied_depth", "caption", "depth_text"))
     transform = ExampleTransform(

@@ -14,6 +14,15 @@ from ed_jax.text import (
     load_text_encoder,
     save_openai_npz,
 )
+from ed_jax.text.text_features import CLIP_TOKENIZER_ENV
+from ed_jax.text.tokenizer import (
+    BUNDLED_VOCABULARY,
+    CLIP_VOCABULARY_SHA256,
+    load_tokenizer,
+    read_merges_file,
+    vocabulary_sha256,
+    write_merges_file,
+)
 
 TEXTS = [
     "A road with a car ahead.",
@@ -102,15 +111,88 @@ def test_settings_flag_and_validation(encoder_and_tokenizer, tmp_path):
         TextEncoderSettings(batch_size=0)
     encoder, _ = encoder_and_tokenizer
     save_openai_npz(encoder, tmp_path / "tiny.npz")
-    loaded, _ = build_text_encoder(
-        TextEncoderSettings(preset="tiny", weights=str(tmp_path / "tiny.npz")), rngs=nnx.Rngs(1)
-    )
-    assert loaded.config == encoder.config
     with pytest.raises(ValueError, match="checkpoint has 2 transformer layers.* has 12"):
         build_text_encoder(
             TextEncoderSettings(preset="vit_b32", weights=str(tmp_path / "tiny.npz")),
             rngs=nnx.Rngs(1),
         )
+    assert (
+        TextEncoderSettings().random_weights
+        and TextEncoderSettings(weights="random").random_weights
+    )
+    assert not TextEncoderSettings(weights="clip.npz").random_weights
+
+
+@pytest.fixture
+def clip_merges(shared_models):
+    return shared_models / "clip_tokenizer" / "bpe_simple_vocab_16e6.txt.gz"
+
+
+@pytest.fixture
+def tiny_checkpoint(encoder_and_tokenizer, tmp_path, monkeypatch):
+    """A CLIP-layout checkpoint of the tiny encoder (49,408 token rows, as every CLIP's)."""
+    monkeypatch.delenv(CLIP_TOKENIZER_ENV, raising=False)
+    folder = tmp_path / "weights"
+    folder.mkdir()
+    save_openai_npz(encoder_and_tokenizer[0], folder / "tiny.npz")
+    return folder / "tiny.npz"
+
+
+def _build(weights, tokenizer=None):
+    settings = TextEncoderSettings(preset="tiny", weights=str(weights), tokenizer=tokenizer)
+    return build_text_encoder(settings, rngs=nnx.Rngs(1))
+
+
+def test_weights_without_a_vocabulary_say_what_to_pass(tiny_checkpoint):
+    with pytest.raises(
+        ValueError, match="text.tokenizer=PATH/bpe_simple_vocab_16e6.txt.gz"
+    ) as error:
+        _build(tiny_checkpoint)
+    assert str(tiny_checkpoint) in str(error.value) and CLIP_TOKENIZER_ENV in str(error.value)
+
+
+def test_weights_read_with_the_bundled_vocabulary_are_refused_naming_both_files(tiny_checkpoint):
+    with pytest.raises(ValueError, match=r"\(778 tokens\) is not the vocabulary") as error:
+        _build(tiny_checkpoint, tokenizer=str(BUNDLED_VOCABULARY))
+    message = str(error.value)
+    assert str(BUNDLED_VOCABULARY) in message and str(tiny_checkpoint) in message
+    assert "49408 rows" in message
+
+
+def test_a_clip_sized_vocabulary_that_is_not_clips_is_refused(
+    tiny_checkpoint, clip_merges, tmp_path
+):
+    # Same size (49,408 ids), two merges in another order: ids of two tokens swap.
+    merges = read_merges_file(clip_merges, max_merges=48894)
+    merges[100], merges[101] = merges[101], merges[100]
+    other = tmp_path / "other_vocab.txt"
+    write_merges_file(other, merges, header="version: 0.2 reordered")
+    assert load_tokenizer(other).vocab_size == 49408
+    with pytest.raises(ValueError, match="is not CLIP's vocabulary") as error:
+        _build(tiny_checkpoint, tokenizer=str(other))
+    assert str(other) in str(error.value) and str(tiny_checkpoint) in str(error.value)
+
+
+def test_clip_vocabulary_is_found_explicitly_beside_the_weights_or_by_env(
+    tiny_checkpoint, clip_merges, monkeypatch, encoder_and_tokenizer
+):
+    encoder, _ = encoder_and_tokenizer
+    loaded, tokenizer = _build(tiny_checkpoint, tokenizer=str(clip_merges))
+    assert loaded.config == encoder.config and tokenizer.vocab_size == 49408
+    assert vocabulary_sha256(tokenizer) == CLIP_VOCABULARY_SHA256
+    monkeypatch.setenv(CLIP_TOKENIZER_ENV, str(clip_merges))
+    assert _build(tiny_checkpoint)[1].source == str(clip_merges)
+    monkeypatch.delenv(CLIP_TOKENIZER_ENV)
+    # A copy beside the checkpoint (a Hugging Face folder holds its own tokenizer.json).
+    beside = tiny_checkpoint.parent / clip_merges.name
+    beside.write_bytes(clip_merges.read_bytes())
+    assert _build(tiny_checkpoint)[1].source == str(beside)
+    np.testing.assert_allclose(
+        encode_texts(loaded, tokenizer, TEXTS[:2]),
+        np.asarray(encoder(tokenizer.encode_batch(TEXTS[:2]))),
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 def test_a_save_that_fails_midway_keeps_the_previous_cache(encoder_and_tokenizer, tmp_path):

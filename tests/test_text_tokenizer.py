@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from ed_jax.text import clean_text, load_tokenizer
-from ed_jax.text.tokenizer import BUNDLED_VOCABULARY, clip_vocabulary, read_merges_file
+from ed_jax.text.tokenizer import (
+    BUNDLED_VOCABULARY,
+    CLIP_VOCABULARY_SHA256,
+    clip_vocabulary,
+    is_clip_vocabulary,
+    read_merges_file,
+    vocabulary_sha256,
+)
 from ed_jax.text.vocabulary import build_bundled_vocabulary, description_corpus, train_vocabulary
 
 
@@ -67,7 +74,28 @@ def test_hugging_face_files_give_the_same_ids(clip_files, clip_tokenizer, refere
     texts = [vector["text"] for vector in reference["vectors"]]
     expected = np.array([vector["context_77"] for vector in reference["vectors"]])
     for path in (folder, json_folder, json_folder / "tokenizer.json", clip_files):
-        np.testing.assert_array_equal(load_tokenizer(path).encode_batch(texts), expected)
+        tokenizer = load_tokenizer(path)
+        np.testing.assert_array_equal(tokenizer.encode_batch(texts), expected)
+        # One vocabulary, one fingerprint, whatever the file format.
+        assert vocabulary_sha256(tokenizer) == CLIP_VOCABULARY_SHA256, path
+        assert is_clip_vocabulary(tokenizer)
+    assert not is_clip_vocabulary(load_tokenizer())
+
+
+def test_text_tokenizer_setting_accepts_the_clip_merges_file(clip_files, reference):
+    """`--set text.tokenizer=.../bpe_simple_vocab_16e6.txt.gz` gives CLIP's exact token ids."""
+    from flax import nnx
+
+    from ed_jax.text import build_text_encoder
+    from experiments.configs import get_config
+
+    path = str(clip_files / "bpe_simple_vocab_16e6.txt.gz")
+    config = get_config("tiny", {"text.tokenizer": path, "text.weights": "random"})
+    assert config.text.tokenizer == path
+    _, tokenizer = build_text_encoder(config.text, rngs=nnx.Rngs(0))
+    assert tokenizer.source == path and tokenizer.vocab_size == 49408
+    contexts = tokenizer.encode_batch([vector["text"] for vector in reference["vectors"]])
+    assert contexts.tolist() == [vector["context_77"] for vector in reference["vectors"]]
 
 
 def test_clean_text_matches_openai_cleanup():

@@ -54,6 +54,26 @@ _NUMBER_WORDS = "zero one two three four five six seven eight nine ten eleven tw
 _POSITION_ORDER = ("on the left", "ahead", "on the right")
 
 
+_LEFT_RIGHT = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+
+
+def mirror_caption(caption: str) -> str:
+    """The caption of the mirrored image, for captions that cannot be rebuilt: left <-> right.
+
+    For captions from files (another captioner's). A caption `SceneCaptioner` made is
+    rebuilt from the mirrored labels instead, which is exact: the swap alone would keep
+    the left-to-right order of its phrases and the tie of an object on a third's boundary.
+    The case of the first letter is kept ("Left" -> "Right").
+    """
+
+    def swap(match: re.Match) -> str:
+        word = match.group(0)
+        other = "right" if word.lower() == "left" else "left"
+        return other.capitalize() if word[0].isupper() else other
+
+    return _LEFT_RIGHT.sub(swap, caption)
+
+
 class Captioner(Protocol):
     """Anything that captions a dataset example (a mapping of arrays and metadata)."""
 

@@ -15,6 +15,7 @@ import numpy as np
 from flax import nnx
 
 from ed_jax.cache import cache_key, default_cache_dir
+from ed_jax.errors import InputError
 from ed_jax.text.combined_text import combine_text, split_sentences
 from ed_jax.text.text_features import build_text_encoder, cache_text_features
 from ed_jax.train.model_init import init_module
@@ -45,7 +46,7 @@ class TextFeaturizer:
 
     def __post_init__(self):
         # Random-initialised encoders are built in one compiled program (see model_init).
-        if self.settings.weights is None:
+        if self.settings.random_weights:
             holder = {}
 
             def build():
@@ -104,6 +105,37 @@ def add_text_features(
     out["text"] = np.asarray(texts, dtype=str)
     out["text_feature"] = featurizer.features(keys, texts, cache_dir / f"text_{name}.npz")
     return out
+
+
+#: Text encoder presets of published, pre-trained encoders: random weights for one of them are
+#: a choice to state (``text.weights=random``), never a default to fall back on.
+PRETRAINED_PRESETS = ("rn50", "vit_b32")
+
+
+def check_text_weights(config) -> None:
+    """Refuses to train a text model with a pre-trained preset's encoder left random.
+
+    Without ``text.weights`` the ``paper`` preset's RN50 would be randomly initialised, and
+    Table 6 rows 4 and 5 would train on features that carry no meaning, silently. The
+    ``tiny`` encoder (tests, the CPU presets) is random by design and passes. Run before
+    training only: a run an earlier version trained that way stays readable and evaluable.
+
+    Args:
+        config: an ``ExperimentConfig``.
+
+    Raises:
+        InputError: the model reads text (use_td or use_dd), ``text.preset`` is "rn50" or
+            "vit_b32" and ``text.weights`` is unset.
+    """
+    text = config.text
+    if config.model.uses_text and text.weights is None and text.preset in PRETRAINED_PRESETS:
+        raise InputError(
+            f"text.weights is not set: the {text.preset!r} text encoder would be randomly "
+            f"initialised for a model that reads text (use_td={config.model.use_td}, "
+            f"use_dd={config.model.use_dd}); pass text.weights=PATH to its CLIP checkpoint "
+            "(with text.tokenizer=PATH/bpe_simple_vocab_16e6.txt.gz unless the vocabulary lies "
+            "beside it), or text.weights=random to train with random weights on purpose"
+        )
 
 
 def make_featurizer(config) -> TextFeaturizer | None:

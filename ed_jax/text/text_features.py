@@ -5,12 +5,17 @@ feeds the text VAE) the feature of an example never changes, so it is computed
 once per example and cached in an `.npz` keyed by example id; training then
 reads [B, 1024] features instead of running a 12-layer transformer each step.
 A fine-tuned encoder (`frozen=False`) must run inside the train step instead.
+
+Weights and vocabulary are one unit: a CLIP checkpoint is tokenised with CLIP's vocabulary
+(`resolve_tokenizer` finds it), and `build_text_encoder` refuses a vocabulary the weights
+were not trained with, naming both files.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import pathlib
 import zipfile
 from collections.abc import Callable, Sequence
@@ -23,7 +28,21 @@ from ed_jax.atomic_file import atomic_file
 from ed_jax.errors import InputError
 from ed_jax.text.clip_weights import load_text_encoder
 from ed_jax.text.text_encoder import TEXT_ENCODER_PRESETS, TextEncoder
-from ed_jax.text.tokenizer import ClipTokenizer, load_tokenizer
+from ed_jax.text.tokenizer import (
+    CLIP_VOCAB_SIZE,
+    CLIP_VOCABULARY_SHA256,
+    OPENAI_MERGES_FILENAME,
+    ClipTokenizer,
+    find_vocabulary,
+    load_tokenizer,
+    vocabulary_sha256,
+)
+
+#: ``weights`` value that asks for a randomly initialised encoder on purpose.
+RANDOM_WEIGHTS = "random"
+#: Environment variable naming CLIP's vocabulary (a file or folder `load_tokenizer` reads),
+#: used for a CLIP checkpoint when ``tokenizer`` is not set and none lies beside the weights.
+CLIP_TOKENIZER_ENV = "ED_JAX_CLIP_TOKENIZER"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -32,10 +51,14 @@ class TextEncoderSettings:
 
     Attributes:
         preset: encoder preset ("rn50" for the paper, "vit_b32", "tiny").
-        weights: CLIP checkpoint path (see `load_text_encoder`); None = random
-            initialisation (only meaningful for tests or fine-tuning from scratch).
-        tokenizer: vocabulary path (see `load_tokenizer`); None = the bundled one.
-            Real CLIP weights need CLIP's vocabulary (`bpe_simple_vocab_16e6.txt.gz`).
+        weights: CLIP checkpoint path (see `load_text_encoder`); "random" = random
+            initialisation on purpose (tests, fine-tuning from scratch); None = not given
+            (random as well, but training a text model with a pre-trained preset, "rn50" or
+            "vit_b32", refuses it: `ed_jax.text.featurizer.check_text_weights`).
+        tokenizer: vocabulary path (see `load_tokenizer`). None: with a checkpoint, CLIP's
+            vocabulary (`resolve_tokenizer`: beside the weights, else
+            ``$ED_JAX_CLIP_TOKENIZER``; an error when neither has it); with random weights,
+            the bundled one.
         frozen: True = the encoder is not trained and features may be cached;
             False = fine-tuned with the text step.
         batch_size: texts per batch when precomputing features.
@@ -58,9 +81,83 @@ class TextEncoderSettings:
             raise InputError(f"batch_size must be >= 1, got {self.batch_size!r}")
 
     @property
+    def random_weights(self) -> bool:
+        """Whether the encoder is randomly initialised (no checkpoint is read)."""
+        return self.weights is None or self.weights == RANDOM_WEIGHTS
+
+    @property
     def cache_features(self) -> bool:
         """Whether features can be precomputed once (only for a frozen encoder)."""
         return self.frozen
+
+
+def resolve_tokenizer(settings: TextEncoderSettings) -> str | None:
+    """The vocabulary path the settings mean (None = the bundled vocabulary).
+
+    An explicit ``tokenizer`` is used as given. A checkpoint without one needs CLIP's
+    vocabulary, looked for beside the weights (a Hugging Face folder's own `tokenizer.json`
+    or `vocab.json` + `merges.txt`, or `bpe_simple_vocab_16e6.txt.gz` in the checkpoint's
+    folder), then in ``$ED_JAX_CLIP_TOKENIZER``. Random weights use the bundled vocabulary.
+
+    Raises:
+        InputError: a checkpoint is given and no vocabulary is found, saying what to pass.
+    """
+    if settings.tokenizer is not None:
+        return settings.tokenizer
+    if settings.random_weights:
+        return None
+    weights = pathlib.Path(settings.weights)
+    folder = weights if weights.is_dir() else weights.parent
+    beside = find_vocabulary(folder)
+    if beside is not None:
+        return str(beside)
+    if os.environ.get(CLIP_TOKENIZER_ENV):
+        return os.environ[CLIP_TOKENIZER_ENV]
+    raise InputError(
+        f"text.weights {settings.weights!r} needs the vocabulary it was trained with (CLIP's, "
+        f"for a CLIP checkpoint), and none was given or found: pass "
+        f"text.tokenizer=PATH/{OPENAI_MERGES_FILENAME} (a Hugging Face tokenizer.json or "
+        f"vocab.json + merges.txt folder works too), set ${CLIP_TOKENIZER_ENV} to it, or put "
+        f"it in {str(folder)!r} beside the weights"
+    )
+
+
+def check_vocabulary(
+    tokenizer: ClipTokenizer, encoder: TextEncoder, settings: TextEncoderSettings
+) -> None:
+    """Raises unless the tokenizer is a vocabulary the encoder's weights can read.
+
+    For a checkpoint the vocabulary must be the one it was trained with: exactly as many
+    token ids as its token embedding has rows, and, for a CLIP-sized embedding (49,408 rows,
+    every CLIP text encoder), CLIP's own vocabulary (`CLIP_VOCABULARY_SHA256`), since a
+    vocabulary of the same size that numbers tokens differently reads the wrong rows.
+    Random weights accept any vocabulary that fits in the embedding.
+    """
+    rows = encoder.config.vocab_size
+    source = tokenizer.source or str(settings.tokenizer)
+    if settings.random_weights:
+        if tokenizer.vocab_size > rows:
+            raise InputError(
+                f"tokenizer {source!r} has {tokenizer.vocab_size} tokens, more than the "
+                f"encoder's vocab_size {rows}"
+            )
+        return
+    if tokenizer.vocab_size != rows:
+        raise InputError(
+            f"text.tokenizer {source!r} ({tokenizer.vocab_size} tokens) is not the vocabulary "
+            f"text.weights {settings.weights!r} was trained with (its token embedding has {rows} "
+            f"rows); pass the checkpoint's own vocabulary"
+            + (f" (CLIP's {OPENAI_MERGES_FILENAME})" if rows == CLIP_VOCAB_SIZE else "")
+        )
+    if rows == CLIP_VOCAB_SIZE:
+        digest = vocabulary_sha256(tokenizer)
+        if digest != CLIP_VOCABULARY_SHA256:
+            raise InputError(
+                f"text.tokenizer {source!r} is not CLIP's vocabulary (sha256 {digest[:12]}..., "
+                f"CLIP's is {CLIP_VOCABULARY_SHA256[:12]}...), which text.weights "
+                f"{settings.weights!r} (a CLIP text encoder, {rows} token rows) was trained "
+                f"with; pass text.tokenizer=PATH/{OPENAI_MERGES_FILENAME}"
+            )
 
 
 def build_text_encoder(
@@ -69,18 +166,15 @@ def build_text_encoder(
     """The encoder and tokenizer the settings describe.
 
     Raises:
-        ValueError: the tokenizer has more token ids than the encoder's embedding.
+        InputError: a checkpoint without a vocabulary (`resolve_tokenizer`), a vocabulary the
+            weights were not trained with (`check_vocabulary`), or another context length.
     """
-    tokenizer = load_tokenizer(settings.tokenizer)
-    if settings.weights is not None:
-        encoder = load_text_encoder(settings.weights, preset=settings.preset)
-    else:
+    if settings.random_weights:
         encoder = TextEncoder(settings.preset, rngs=rngs)
-    if tokenizer.vocab_size > encoder.config.vocab_size:
-        raise InputError(
-            f"tokenizer {settings.tokenizer!r} has {tokenizer.vocab_size} tokens, more than "
-            f"the encoder's vocab_size {encoder.config.vocab_size}"
-        )
+    else:
+        encoder = load_text_encoder(settings.weights, preset=settings.preset)
+    tokenizer = load_tokenizer(resolve_tokenizer(settings))
+    check_vocabulary(tokenizer, encoder, settings)
     if tokenizer.context_length != encoder.config.context_length:
         raise InputError(
             f"tokenizer context {tokenizer.context_length} != encoder context "

@@ -14,13 +14,16 @@ Vocabularies are read from a path the user gives (OpenAI's
 `bpe_simple_vocab_16e6.txt.gz`, a Hugging Face `tokenizer.json`, or a
 `vocab.json` + `merges.txt` pair). OpenAI's vocabulary is not shipped: without
 a path, `load_tokenizer` uses the small vocabulary this project trains on its
-own description corpus (see `ed_jax.text.vocabulary`).
+own description corpus (see `ed_jax.text.vocabulary`). `vocabulary_sha256`
+identifies a vocabulary whatever file format it came in; `CLIP_VOCABULARY_SHA256`
+is OpenAI's, which every CLIP text encoder was trained with.
 """
 
 from __future__ import annotations
 
 import functools
 import gzip
+import hashlib
 import html
 import json
 import pathlib
@@ -41,6 +44,11 @@ END_OF_WORD = "</w>"
 # OpenAI keeps only the first 49152 - 256 - 2 merges of its file (vocabulary 49408).
 OPENAI_NUM_MERGES = 49152 - 256 - 2
 OPENAI_MERGES_FILENAME = "bpe_simple_vocab_16e6.txt.gz"
+#: Token ids of OpenAI's vocabulary: the rows of every CLIP text encoder's token embedding.
+CLIP_VOCAB_SIZE = 49408
+#: `vocabulary_sha256` of OpenAI's vocabulary (its `bpe_simple_vocab_16e6.txt.gz`, or the same
+#: vocabulary as Hugging Face `vocab.json` + `merges.txt` or `tokenizer.json`).
+CLIP_VOCABULARY_SHA256 = "78b67c7d9c5c99d257b13d4225a54e869672d04864da9a4b9a98ff0b14f63e38"
 BUNDLED_VOCABULARY = pathlib.Path(__file__).resolve().parent / "assets" / "ed_jax_bpe.txt.gz"
 
 # OpenAI's pattern without the two special tokens: `tokenizers` extracts those itself.
@@ -292,6 +300,44 @@ class ClipTokenizer:
     def from_tokenizer_json(cls, path: str | pathlib.Path, **kwargs) -> ClipTokenizer:
         """From a Hugging Face `tokenizer.json` (its own normaliser and pre-tokeniser are used)."""
         return cls(Tokenizer.from_file(str(path)), source=str(path), **kwargs)
+
+
+def find_vocabulary(folder: str | pathlib.Path) -> pathlib.Path | None:
+    """The vocabulary `load_tokenizer` reads from a folder, or None when it holds none.
+
+    Looked for, in this order: `tokenizer.json`; `vocab.json` with `merges.txt` (the
+    folder is returned: `load_tokenizer` reads both); OpenAI's `bpe_simple_vocab_16e6.txt.gz`.
+    """
+    folder = pathlib.Path(folder)
+    if (folder / "tokenizer.json").is_file():
+        return folder / "tokenizer.json"
+    if (folder / "vocab.json").is_file() and (folder / "merges.txt").is_file():
+        return folder
+    if (folder / OPENAI_MERGES_FILENAME).is_file():
+        return folder / OPENAI_MERGES_FILENAME
+    return None
+
+
+def vocabulary_sha256(tokenizer: ClipTokenizer) -> str:
+    """SHA-256 of a tokenizer's token -> id map and merges, independent of its file format.
+
+    OpenAI's merges file, Hugging Face `vocab.json` + `merges.txt` and a `tokenizer.json`
+    of the same vocabulary give the same digest; a vocabulary that numbers or merges any
+    token differently gives another.
+    """
+    vocabulary = tokenizer.backend.get_vocab(with_added_tokens=True)
+    merges = json.loads(tokenizer.backend.to_str())["model"].get("merges", [])
+    # `tokenizers` writes merges as [left, right] pairs (older versions: "left right").
+    merges = [" ".join(m) if isinstance(m, list) else m for m in merges]
+    payload = {"vocabulary": sorted(vocabulary.items(), key=lambda item: item[1]), "merges": merges}
+    return hashlib.sha256(json.dumps(payload, ensure_ascii=False).encode("utf-8")).hexdigest()
+
+
+def is_clip_vocabulary(tokenizer: ClipTokenizer) -> bool:
+    """Whether the tokenizer holds OpenAI CLIP's vocabulary (the one CLIP weights need)."""
+    return tokenizer.vocab_size == CLIP_VOCAB_SIZE and (
+        vocabulary_sha256(tokenizer) == CLIP_VOCABULARY_SHA256
+    )
 
 
 def load_tokenizer(path: str | pathlib.Path | None = None, **kwargs) -> ClipTokenizer:

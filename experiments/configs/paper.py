@@ -11,9 +11,16 @@ Run (after preparing the ``kitti_eigen`` TFDS data set from the manual download,
 README.md, "Data")::
 
     python -m experiments.train --config paper --workdir runs/kitti \
-        --set data.data_dir=/data/tfds --set text.weights=PATH      # CLIP RN50 weights
+        --set data.data_dir=/data/tfds --set text.weights=PATH \
+        --set text.tokenizer=PATH/bpe_simple_vocab_16e6.txt.gz      # CLIP RN50 + its vocabulary
     python -m experiments.evaluate --workdir runs/kitti --out runs/kitti/test.json
     python -m experiments.sweep --config paper --sweep learning_rate --workdir runs/kitti_lr
+
+``text.weights`` is required for the rows with text (Table 6 rows 4 and 5): without it the
+run stops before training rather than use a random RN50 (``text.weights=random`` asks for one
+on purpose). The vocabulary must be CLIP's; it may be left out when
+``bpe_simple_vocab_16e6.txt.gz`` lies beside the weights or ``$ED_JAX_CLIP_TOKENIZER`` names it
+(docs/language.md, "Vocabulary and weights").
 
 Expected result: the paper's KITTI Table 6 row 5, abs_rel 0.0251 (row 1, image only:
 0.050). Not reproduced here: KITTI cannot be downloaded on these machines, and a run of
