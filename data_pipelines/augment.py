@@ -3,6 +3,10 @@
 Each takes and returns an example dict. "Spatial" arrays are those whose first two dimensions
 equal the image's (image, depth, sparse_depth, labels, instances, embodied_depth, ...); the
 camera keys (K, plane_normal) are updated so that geometry stays consistent with the pixels.
+
+Text stays true to the pixels too: a field ``<key>_flipped`` holds what ``<key>`` is for the
+mirrored image (the text feature of the caption of the mirrored labels, for instance, where
+"on the left" has become "on the right"), and `horizontal_flip` swaps the two.
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ import numpy as np
 
 from ed_jax.errors import InputError
 from ed_jax.geometry.kb_crop import KB_CROP_HEIGHT, KB_CROP_WIDTH, kb_crop_offsets
+
+#: Suffix of a field holding the mirrored example's counterpart of another field.
+FLIPPED_SUFFIX = "_flipped"
 
 
 def image_size(example: dict[str, Any]) -> tuple[int, int]:
@@ -86,19 +93,27 @@ def horizontal_flip(example: dict[str, Any]) -> dict:
     Under the integer-pixel-centre convention column u maps to W − 1 − u, so the principal
     point becomes cx' = W − 1 − cx; the camera's x axis flips, so the ground normal's x
     component changes sign (the roll flips, height and pitch stay).
+
+    A field with a counterpart ``<key>_flipped`` (see the module docstring) is swapped with
+    it, so the flip is its own inverse and the text describes the mirrored scene.
     """
     _, width = image_size(example)
     out = dict(example)
     for key in spatial_keys(example):
         out[key] = example[key][:, ::-1]
+    for key in example:
+        base = key.removesuffix(FLIPPED_SUFFIX)
+        if key.endswith(FLIPPED_SUFFIX) and base in example:
+            out[base], out[key] = example[key], example[base]
     if "K" in example:
         K = np.array(example["K"], np.float32)
         K[0, 2] = (width - 1) - K[0, 2]
         out["K"] = K
-    if "plane_normal" in example:
-        normal = np.array(example["plane_normal"], np.float32)
-        normal[0] = -normal[0]
-        out["plane_normal"] = normal
+    for key in ("plane_normal", "prior_plane_normal"):  # the true plane and the prior's
+        if key in example:
+            normal = np.array(example[key], np.float32)
+            normal[0] = -normal[0]
+            out[key] = normal
     return out
 
 

@@ -11,6 +11,7 @@ import pytest
 import tensorflow_datasets as tfds
 
 import data_pipelines  # noqa: F401  (registers the builders)
+from data_pipelines.input_pipeline import normalize_example
 from data_pipelines.kitti.eigen import KittiEigenConfig
 from data_pipelines.sources import open_source
 from experiments.configs import get_config
@@ -387,3 +388,171 @@ def test_a_kitti_frame_gives_the_same_inputs_in_training_and_in_predict(kitti_da
         )
         predicted = frame_inputs(frame, config, tokenizer=featurizer.tokenizer)
         assert predicted["text"] and split.texts[index] == predicted["text"]
+
+
+@pytest.fixture(scope="module")
+def text_split(kitti_data, tmp_path_factory):
+    """(config, featurizer, train split) of the full model (TD + DD) at 96×320, where the real
+    frames' captions name objects on either side."""
+    from data_pipelines.kitti.source import KittiSource
+    from ed_jax.text.featurizer import make_featurizer
+
+    config = _config(
+        kitti_data, tmp_path_factory.mktemp("flip_cache"), **{"model.image_size": (96, 320)}
+    )
+    featurizer = make_featurizer(config)
+    return config, featurizer, KittiSource(config).split("train", featurizer)
+
+
+def test_a_flipped_kitti_frame_has_the_caption_of_its_flipped_labels(text_split):
+    """The text of each mirrored real frame is rebuilt from the mirrored labels: its caption is
+    the captioner's on the flipped label map (so "on the left" became "on the right"), and its
+    depth sentences, which name no side, are the frame's own."""
+    from ed_jax.model_inputs import model_inputs, scene_text
+    from ed_jax.text.captions import SceneCaptioner, mirror_caption
+    from ed_jax.text.featurizer import combined_texts
+
+    config, featurizer, split = text_split
+    captioner = SceneCaptioner()
+    sides = 0
+    for index in range(len(split)):
+        example = normalize_example(dict(split.source[index]))
+        labels = example["labels"]  # the stored full-frame labels the builder captioned
+        # A data set opened under a custom config name keeps its stored captions: the
+        # built-in captioner's on the full frame here.
+        assert example["caption"] == captioner.caption(labels)
+        flipped_caption = captioner.caption(labels[:, ::-1])
+        inputs = model_inputs(
+            example["image"],
+            example["K"],
+            example["plane_normal"],
+            example["plane_offset"],
+            labels,
+            config.model,
+            crop="kb",
+        )
+        # The depth sentences of the mirrored model input (mirrored labels and embodied
+        # depth, as the pipeline's flip mirrors them) are the frame's own: no side in them.
+        mirrored = scene_text(inputs["embodied_depth"][:, ::-1], inputs["labels"][:, ::-1])
+        assert mirrored["depth_text"] == inputs["depth_text"]
+        expected = combined_texts(
+            {"caption": [flipped_caption], "depth_text": [inputs["depth_text"]]},
+            use_caption=True,
+            use_depth=True,
+            tokenizer=featurizer.tokenizer,
+        )[0]
+        assert split.texts_flipped[index] == expected
+        if flipped_caption != example["caption"]:
+            sides += 1
+            assert split.texts_flipped[index] != split.texts[index]
+            # The same words as swapping left and right, but rebuilt (phrase order, thirds).
+            assert sorted(mirror_caption(example["caption"]).split()) == sorted(
+                flipped_caption.split()
+            )
+    assert sides >= 2  # the test has teeth: real frames have objects on one side
+
+
+def test_the_pipelines_flipped_kitti_example_carries_the_flipped_text_feature(text_split):
+    """Through the training pipeline, an example shown mirrored carries the feature of the
+    mirrored text, computed here independently with the frozen encoder; one shown as is, its
+    own."""
+    from data_pipelines.augment import to_float_image
+    from data_pipelines.input_pipeline import make_input_pipeline
+    from data_pipelines.kitti.source import KittiExamples
+    from ed_jax.text.text_features import encode_texts
+
+    config, featurizer, split = text_split
+    examples = KittiExamples(split, config.model)
+    items = [examples[i] for i in range(len(examples))]
+    own = encode_texts(featurizer.encoder, featurizer.tokenizer, split.texts)
+    mirrored = encode_texts(featurizer.encoder, featurizer.tokenizer, split.texts_flipped)
+    assert np.abs(own - mirrored).max() > 1e-3  # the two texts give different features
+    pipeline = make_input_pipeline(
+        examples,
+        batch_size=1,
+        seed=3,
+        train=True,
+        color=False,
+        keys=("image", "text_feature"),
+        num_epochs=4,
+        num_threads=0,
+    )
+    seen = {"as_is": 0, "mirrored": 0}
+    for batch in pipeline:
+        image = batch["image"][0]
+        for index, item in enumerate(items):
+            original = to_float_image(item["image"])
+            if np.array_equal(image, original):
+                kind, expected = "as_is", own[index]
+            elif np.array_equal(image, original[:, ::-1]):
+                kind, expected = "mirrored", mirrored[index]
+            else:
+                continue
+            np.testing.assert_allclose(batch["text_feature"][0], expected, rtol=1e-5, atol=1e-6)
+            seen[kind] += 1
+            break
+        else:
+            raise AssertionError("a batch image matches no example, as is or mirrored")
+    assert seen["as_is"] >= 2 and seen["mirrored"] >= 2 and sum(seen.values()) == 16
+    # A source whose text feature has no mirrored counterpart cannot be flipped silently.
+    no_mirror = [{k: v for k, v in item.items() if k != "text_feature_flipped"} for item in items]
+    with pytest.raises(ValueError, match="no 'text_feature_flipped'"):
+        for _ in make_input_pipeline(
+            no_mirror,
+            batch_size=1,
+            seed=3,
+            train=True,
+            keys=("image", "text_feature"),
+            num_epochs=4,
+            num_threads=0,
+        ):
+            pass
+
+
+def test_a_flip_swaps_each_field_with_its_mirrored_counterpart_and_a_random_crop_refuses_text():
+    """`horizontal_flip` swaps ``<key>_flipped`` with ``<key>`` (so flipping twice is the
+    identity), and a random training crop, which can cut named objects out, refuses text."""
+    from data_pipelines import augment
+    from data_pipelines.input_pipeline import make_input_pipeline
+
+    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    example = {
+        "image": image,
+        "text_feature": np.zeros(4, np.float32),
+        "text_feature_flipped": np.ones(4, np.float32),
+        "caption": "a car on the left.",
+        "caption_flipped": "a car on the right.",
+        "lonely_flipped": np.full(4, 7.0),  # no counterpart: left as it is
+    }
+    flipped = augment.horizontal_flip(example)
+    np.testing.assert_array_equal(flipped["image"], image[:, ::-1])
+    np.testing.assert_array_equal(flipped["text_feature"], example["text_feature_flipped"])
+    np.testing.assert_array_equal(flipped["text_feature_flipped"], example["text_feature"])
+    assert flipped["caption"] == "a car on the right." and "lonely" not in flipped
+    np.testing.assert_array_equal(flipped["lonely_flipped"], example["lonely_flipped"])
+    again = augment.horizontal_flip(flipped)
+    assert again["caption"] == example["caption"]
+    np.testing.assert_array_equal(again["text_feature"], example["text_feature"])
+    with pytest.raises(ValueError, match="random crop can cut out the objects"):
+        make_input_pipeline(
+            [example],
+            batch_size=1,
+            seed=0,
+            train=True,
+            crop="random",
+            crop_size=(2, 2),
+            keys=("image", "text_feature"),
+        )
+    # Evaluation's centre crop and a crop without text are accepted.
+    make_input_pipeline(
+        [example],
+        batch_size=1,
+        seed=0,
+        train=False,
+        crop="random",
+        crop_size=(2, 2),
+        keys=("image", "text_feature"),
+    )
+    make_input_pipeline(
+        [example], batch_size=1, seed=0, train=True, crop="random", crop_size=(2, 2)
+    )

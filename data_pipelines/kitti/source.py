@@ -23,7 +23,11 @@ ground truth (``ed_jax.eval.protocols.prepare_pair``).
 Text: as the paper does, the combined text of each example (its caption and depth sentences,
 computed at the model's input size by :func:`model_resolution_texts`, switched by TD / DD,
 ``ed_jax.text.featurizer.combined_texts``) is encoded once with the frozen text encoder and
-cached (``ed_jax.text.cache_text_features``); examples carry their feature by index.
+cached (``ed_jax.text.cache_text_features``); examples carry their feature by index. Text stays
+true to the image under the training flip: each example also carries the feature of the
+*mirrored* example's text (``text_feature_flipped``: caption and depth sentences rebuilt from
+the mirrored labels and embodied depth, where "on the left" becomes "on the right"), which the
+pipeline's flip swaps in (``data_pipelines.augment.horizontal_flip``).
 """
 
 from __future__ import annotations
@@ -44,7 +48,8 @@ from ed_jax.errors import InputError, read_json_file
 from ed_jax.eval import crops, protocols
 from ed_jax.eval.metrics import MetricAverager
 from ed_jax.geometry.kb_crop import kb_crop
-from ed_jax.model_inputs import model_inputs
+from ed_jax.model_inputs import model_inputs, scene_text
+from ed_jax.text.captions import SceneCaptioner, mirror_caption
 from ed_jax.text.featurizer import combined_texts
 
 #: Splits of the kitti_eigen builder (the Eigen lists: 23,158 train, 697 test lines).
@@ -182,6 +187,9 @@ class KittiSplit:
         "velodyne_projected" or "none"; the builder's ``depth_source``).
       texts: [N] combined texts (None for models without text).
       text_features: [N, F] float32 frozen-encoder features (None for models without text).
+      texts_flipped, text_features_flipped: the same for each example mirrored left-right
+        (what a training flip shows; rows equal to the unflipped ones where the text does not
+        change, e.g. depth sentences alone).
     """
 
     name: str
@@ -192,6 +200,8 @@ class KittiSplit:
     depth_sources: list[str]
     texts: list[str] | None = None
     text_features: np.ndarray | None = None
+    texts_flipped: list[str] | None = None
+    text_features_flipped: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.source)
@@ -247,11 +257,15 @@ def load_kitti_split(
         )
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
     arrays = model_resolution_texts(builder, split, records, model_config, cache_dir)
-    texts = combined_texts(
-        arrays,
+    switches = dict(
         use_caption=model_config.use_td,
         use_depth=model_config.use_dd,
         tokenizer=featurizer.tokenizer,
+    )
+    texts = combined_texts(arrays, **switches)
+    texts_flipped = combined_texts(
+        {"caption": arrays["caption_flipped"], "depth_text": arrays["depth_text_flipped"]},
+        **switches,
     )
     digest = cache_key(
         {
@@ -267,6 +281,16 @@ def load_kitti_split(
     keys = [f"{label}/{split}/{path}" for path in image_paths]
     out.texts = texts
     out.text_features = featurizer.features(keys, texts, cache_dir / f"text_kitti_{digest}.npz")
+    out.texts_flipped = texts_flipped
+    out.text_features_flipped = out.text_features.copy()
+    # Only the texts a flip changes are encoded again (none for depth sentences alone).
+    changed = [i for i, (a, b) in enumerate(zip(texts, texts_flipped, strict=True)) if a != b]
+    if changed:
+        out.text_features_flipped[changed] = featurizer.features(
+            [f"{keys[i]}#flipped" for i in changed],
+            [texts_flipped[i] for i in changed],
+            cache_dir / f"text_kitti_{digest}_flipped.npz",
+        )
     return out
 
 
@@ -279,6 +303,12 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
     says so. Other captions (from files: another captioner's) are taken as stored. Computed
     once per data set, split and input size, and cached as JSON (``kitti_texts_<key>.json``).
 
+    The same texts of each example mirrored left-right (what the training flip shows) are
+    rebuilt from the mirrored labels and embodied depth at the model's size with the same
+    captioner, so they are exact by construction; a stored caption is rebuilt from the
+    mirrored stored labels when the built-in captioner made it, and mirrored word by word
+    otherwise (`mirrored_stored_caption`).
+
     Args:
       builder: the prepared kitti_eigen builder; split: its split.
       records: the split's records with the stored text fields (images undecoded).
@@ -286,7 +316,8 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
       cache_dir: where the texts are cached.
 
     Returns:
-      {"caption": [N] str, "depth_text": [N] str} ("" for fields switched off and unstored).
+      {"caption", "depth_text", "caption_flipped", "depth_text_flipped": [N] str each} (""
+      for fields switched off and unstored).
     """
     fields = tuple(builder.info.features.keys())
     # Fields switched off need not be stored: they enter T_combined as "".
@@ -294,10 +325,15 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
         key: [_text(r[key]) if key in r else "" for r in records]
         for key in ("caption", "depth_text")
     }
+    # Depth sentences name no side (objects by depth rank), so the stored ones hold for the
+    # mirrored image too; a stored caption is mirrored word by word.
+    stored["caption_flipped"] = [mirror_caption(caption) for caption in stored["caption"]]
+    stored["depth_text_flipped"] = list(stored["depth_text"])
     # A data set opened from disk under a custom config name has a generic BuilderConfig: its
     # captions are then taken as stored (they may be another captioner's).
     from_labels = getattr(builder.builder_config, "captions", None) == "captioner"
-    if "labels" not in fields or not (model_config.use_dd or (model_config.use_td and from_labels)):
+    # Without labels nothing can be recomputed (nor mirrored but by words).
+    if "labels" not in fields:
         return stored
     key = cache_key(
         {
@@ -314,6 +350,7 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
     if path.is_file():
         try:
             cached = read_json_file(path, what="text cache")
+            # A cache of an earlier version lacks the mirrored texts: computed again.
             if all(len(cached.get(k, ())) == len(records) for k in stored):
                 return cached
         except InputError:
@@ -325,7 +362,7 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
             k: tfds.decode.SkipDecoding() for k in _IMAGE_FEATURES if k in fields and k not in keep
         },
     )
-    captions, depth_texts = [], []
+    texts = {key: [] for key in stored}
     for index in range(len(source)):
         example = normalize_example({k: v for k, v in source[index].items() if k in keep})
         inputs = model_inputs(
@@ -337,13 +374,38 @@ def model_resolution_texts(builder, split: str, records, model_config, cache_dir
             dataclasses.replace(model_config, use_td=True, use_dd=True),
             crop="kb",
         )
-        captions.append(inputs["caption"] if from_labels else stored["caption"][index])
-        depth_texts.append(inputs["depth_text"])
-    texts = {"caption": captions, "depth_text": depth_texts}
+        # The mirrored example's text from its own (mirrored) labels and embodied depth, as
+        # the pipeline's flip mirrors them (the captioner is model_inputs' default one).
+        mirrored = scene_text(inputs["embodied_depth"][:, ::-1], inputs["labels"][:, ::-1])
+        texts["depth_text"].append(inputs["depth_text"])
+        texts["depth_text_flipped"].append(mirrored["depth_text"])
+        if from_labels:
+            texts["caption"].append(inputs["caption"])
+            texts["caption_flipped"].append(mirrored["caption"])
+        else:
+            caption = stored["caption"][index]
+            texts["caption"].append(caption)
+            texts["caption_flipped"].append(mirrored_stored_caption(caption, example["labels"]))
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as file:
         file.write(json.dumps(texts).encode("utf-8"))
     return texts
+
+
+def mirrored_stored_caption(caption: str, labels: np.ndarray) -> str:
+    """The caption of the mirrored frame, for a caption taken as stored.
+
+    A caption the built-in captioner made (it gives the same caption on the stored labels;
+    a data set opened under a custom config name does not say) is rebuilt from the mirrored
+    labels, exactly; any other (from files: another captioner's) is mirrored word by word.
+
+    Args:
+      caption: the stored caption; labels: uint8 [H, W] the stored (full-frame) label map.
+    """
+    captioner = SceneCaptioner()
+    if caption and caption == captioner.caption(labels):
+        return captioner.caption(np.asarray(labels)[:, ::-1])
+    return mirror_caption(caption)
 
 
 def resize_sparse_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -427,7 +489,8 @@ class KittiExamples:
     """Random-access model inputs of a :class:`KittiSplit` (a grain source).
 
     ``examples[i]`` is :func:`model_input` of example i plus, for models with text,
-    ``text_feature`` [F] (the cached feature of example i) and, with ``full_depth``,
+    ``text_feature`` [F] (the cached feature of example i), ``text_feature_flipped`` [F] (that
+    of the mirrored example, which the pipeline's flip swaps in) and, with ``full_depth``,
     ``depth_full`` [H, W] (the uncropped ground truth the protocols score against).
     """
 
@@ -449,6 +512,9 @@ class KittiExamples:
         out = model_input(example, self.model_config)
         if self.split.text_features is not None:
             out["text_feature"] = np.asarray(self.split.text_features[index], np.float32)
+        if self.split.text_features_flipped is not None:
+            flipped = self.split.text_features_flipped[index]
+            out["text_feature_flipped"] = np.asarray(flipped, np.float32)
         if self.full_depth:
             out["depth_full"] = np.asarray(example["depth"], np.float32)
         return out
@@ -580,7 +646,8 @@ def evaluate_kitti(run, state, split: KittiSplit, *, figure_examples: int = 0):
       figure_examples: how many of the first scored frames to return for figures.
 
     Returns:
-      (result dict with dataset, protocol, num_images, metrics, ground_truth and input,
+      (result dict with dataset, protocol, num_images, metrics, ground_truth and input, and
+      "embodied_prior" (the embodied depth input scored the same way) for models with ESD;
       figure arrays {image uint8, depth, embodied_depth [k, h, w] (+ text_feature)},
       figure predictions [k, h, w] metres).
     """
@@ -596,6 +663,9 @@ def evaluate_kitti(run, state, split: KittiSplit, *, figure_examples: int = 0):
         ["text_feature"] if config.model.uses_text else []
     )
     averager = MetricAverager()
+    # The embodied prior alone, scored like the prediction (resized to the KB crop, pasted
+    # into the frame); only a model that reads it has one (otherwise the field is zeros).
+    prior = MetricAverager() if config.model.use_esd else None
     figure_arrays: dict[str, list] = {k: [] for k in keys}
     figure_preds = []
     for start in range(0, len(indices), batch_size):
@@ -603,9 +673,13 @@ def evaluate_kitti(run, state, split: KittiSplit, *, figure_examples: int = 0):
         arrays = {k: np.stack([item[k] for item in items]) for k in keys}
         preds = predictor.image_depth(state, arrays)  # [b, h, w] metres
         kb_preds = [protocols.resize_depth(p, *crops.KB_CROP_HW) for p in preds]
-        protocols.evaluate_batch(
-            protocol, kb_preds, [item["depth_full"] for item in items], averager
-        )
+        gts = [item["depth_full"] for item in items]
+        protocols.evaluate_batch(protocol, kb_preds, gts, averager)
+        if prior is not None:
+            kb_prior = [
+                protocols.resize_depth(e, *crops.KB_CROP_HW) for e in arrays["embodied_depth"]
+            ]
+            protocols.evaluate_batch(protocol, kb_prior, gts, prior)
         for i in range(min(len(items), figure_examples - len(figure_preds))):
             for k in keys:
                 figure_arrays[k].append(arrays[k][i])
@@ -630,6 +704,8 @@ def evaluate_kitti(run, state, split: KittiSplit, *, figure_examples: int = 0):
             else "KB crop resized to image_size (cv2.INTER_AREA)",
         },
     }
+    if prior is not None:
+        result["embodied_prior"] = prior.result()
     if not figure_preds:
         return result, {}, np.zeros((0, *config.model.image_size), np.float32)
     return result, {k: np.stack(v) for k, v in figure_arrays.items()}, np.stack(figure_preds)
