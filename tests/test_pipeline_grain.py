@@ -10,7 +10,9 @@ from data_pipelines.input_pipeline import make_input_pipeline
 from data_pipelines.synthetic.examples import ArraySource, SyntheticSource, generate_arrays
 from data_pipelines.synthetic.scene import SceneConfig
 
-CONFIG = SceneConfig(image_size=(32, 96))
+# A flat road (no camber, no vertical curve): the flip test compares road depth with the
+# camera plane's depth.
+CONFIG = SceneConfig(image_size=(32, 96), camber_probability=0.0, grade_change_probability=0.0)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,14 @@ from data_pipelines.synthetic.examples import (
     generate_arrays,
     generate_example,
 )
-from data_pipelines.synthetic.render import OWNER_GROUND, render_scene
+from data_pipelines.synthetic.ray_casting import (
+    BAND_CARRIAGEWAY,
+    BAND_KERB,
+    BAND_SIDEWALK,
+    BAND_TERRAIN,
+    intersect_ground,
+)
+from data_pipelines.synthetic.render import OWNER_GROUND, render_scene, surface_vector
 from data_pipelines.synthetic.scene import (
     EGO_HALF_WIDTH,
     KITTI_CX,
@@ -22,15 +29,34 @@ from data_pipelines.synthetic.scene import (
     LABEL_BUS,
     LABEL_CAR,
     LABEL_ROAD,
+    LABEL_SIDEWALK,
     LABEL_SKY,
+    LABEL_TERRAIN,
     LABEL_TRUCK,
+    GroundLayout,
     SceneConfig,
     sample_scene,
     split_seed,
 )
 
 SMALL = SceneConfig(image_size=(48, 160))
-FLAT = SceneConfig(image_size=(48, 160), slope_probability=0.0)
+FLAT = SceneConfig(
+    image_size=(48, 160),
+    kerb_probability=0.0,
+    camber_probability=0.0,
+    grade_change_probability=0.0,
+    terrain_rise_probability=0.0,
+)
+# Every relief at once, strong enough to be seen.
+RELIEF = SceneConfig(
+    image_size=(48, 160),
+    kerb_probability=1.0,
+    camber_probability=1.0,
+    grade_change_probability=1.0,
+    terrain_rise_probability=1.0,
+    curve_start_range=(10.0, 15.0),
+    curve_length_range=(20.0, 30.0),
+)
 
 
 def _scene(index, config=SMALL, split="train"):
@@ -92,10 +118,10 @@ def _inside(primitive, points):
 def test_pixel_depth_is_distance_to_the_object_it_shows_by_ray_marching():
     """Marches each ray in 1 cm steps with inside/outside tests only (no intersection code):
     the first point inside a solid must lie at the rendered depth, in the shown primitive
-    (on a flat scene and on one whose ground turns into a ramp)."""
+    (on a flat scene and on ones with kerbs, camber, a vertical curve and rising terrain;
+    the ground's solid is y >= −elevation(s, a), `GroundLayout.elevation`)."""
     step = 0.01
-    sloped = SceneConfig(image_size=(48, 160), slope_probability=1.0)
-    for index, config in ((0, FLAT), (1, sloped)):
+    for index, config in ((0, FLAT), (1, RELIEF), (2, RELIEF)):
         scene, rng = _scene(index, config)
         rendered = render_scene(scene, rng)
         height, width = scene.image_size
@@ -105,21 +131,24 @@ def test_pixel_depth_is_distance_to_the_object_it_shows_by_ray_marching():
         chosen = object_pixels[pick.choice(len(object_pixels), 25, replace=False)]
         ground_pixels = np.argwhere(rendered.owner == OWNER_GROUND)
         chosen = np.concatenate([chosen, ground_pixels[pick.choice(len(ground_pixels), 10)]])
-        ramp_pixels = np.argwhere(
-            (rendered.owner == OWNER_GROUND) & (rendered.depth > scene.ground.slope_start + 1)
+        far_pixels = np.argwhere(
+            (rendered.owner == OWNER_GROUND) & (rendered.depth > scene.ground.curve_start + 1)
         )
-        assert (len(ramp_pixels) > 20) == np.isfinite(scene.ground.slope_start)
-        if len(ramp_pixels):
-            chosen = np.concatenate([chosen, ramp_pixels[pick.choice(len(ramp_pixels), 10)]])
+        assert (len(far_pixels) > 20) == (config is RELIEF)
+        kerb_pixels = np.argwhere(rendered.band == BAND_KERB)
+        assert (len(kerb_pixels) > 0) == (config is RELIEF)
+        for extra in (far_pixels, kerb_pixels):
+            if len(extra):
+                chosen = np.concatenate([chosen, extra[pick.choice(len(extra), 10)]])
         for row, col in chosen:
             depth = float(rendered.depth[row, col])
             t = np.arange(step, depth + 0.5, step)
             points = scene.camera_position + t[:, None] * rays[row, col]
-            # Under the ground: flat, then the ramp y = −grade·(z − start) beyond its start.
             ground = scene.ground
-            beyond = np.maximum(points[:, 2] - ground.slope_start, 0.0)  # 0 when flat (inf)
-            ground_y = -ground.slope_grade * beyond
-            solid = points[:, 1] >= ground_y
+            cos, sin = math.cos(ground.road_yaw), math.sin(ground.road_yaw)
+            lateral = points[:, 0] * cos - points[:, 2] * sin
+            along = points[:, 0] * sin + points[:, 2] * cos
+            solid = points[:, 1] >= -ground.elevation(lateral, along)
             hit_by = np.full(len(t), -1)
             for k, primitive in enumerate(scene.primitives):
                 inside = _inside(primitive, points) & ~solid
@@ -292,3 +321,222 @@ def test_vehicles_in_the_camera_lane_stand_ahead_of_it():
                 in_corridor += 1
                 assert along - primitive.half_size[2] > 6.8, (index, lateral, along)
     assert in_corridor > 20  # the check saw cars in the camera's lane
+
+
+# ---------------------------------------------------------------- ground that is nearly a plane
+
+
+def _layout(**shape):
+    """A straight road (yaw 0: s = x, a = z) from −5.25 to 1.75 m, sidewalks 2 m wide."""
+    values = dict(
+        road_yaw=0.0,
+        road_left=-5.25,
+        road_right=1.75,
+        lane_width=3.5,
+        parking_side=0,
+        parking_width=2.4,
+        sidewalk_width=2.0,
+        camber=0.0,
+        kerb_height=0.0,
+        curve_start=math.inf,
+        curve_length=30.0,
+        curve_grade=0.0,
+        terrain_grade=0.0,
+        terrain_rise=0.0,
+        road_color=np.zeros(3),
+        sidewalk_color=np.zeros(3),
+        terrain_color=np.zeros(3),
+    )
+    values.update(shape)
+    return GroundLayout(**values)
+
+
+CAMERA = np.array([0.0, -1.6, 0.0])
+
+
+def _hit(ground, origin, direction):
+    t, band = intersect_ground(np.array([origin]), np.array([direction]), surface_vector(ground))
+    return float(t[0]), int(band[0])
+
+
+def test_a_ray_onto_the_sidewalk_meets_the_plane_one_kerb_higher():
+    ground = _layout(kerb_height=0.13)
+    # Camera ray (camera z = 1 along the road) to a point 0.8 m into the right sidewalk, 12 m
+    # ahead on the plane y = −0.13: its t is that point's depth, exactly.
+    target = np.array([1.75 + 0.8, -0.13, 12.0])
+    t, band = _hit(ground, CAMERA, (target - CAMERA) / 12.0)
+    assert band == BAND_SIDEWALK
+    assert t == pytest.approx(12.0, rel=1e-12)
+    # The same direction over flush ground would reach y = 0 farther away: (1.6 / 1.47) x.
+    t_flush, _ = _hit(_layout(), CAMERA, (target - CAMERA) / 12.0)
+    assert t_flush == pytest.approx(12.0 * 1.6 / (1.6 - 0.13), rel=1e-12)
+    # A ray 5 cm above the road heading right meets the kerb's vertical face at s = 1.75.
+    t, band = _hit(ground, (0.0, -0.05, 0.0), (1.0, 0.0, 0.2))
+    assert band == BAND_KERB and t == pytest.approx(1.75, rel=1e-12)
+    # ... and one 20 cm above the road clears it and lands on the sidewalk's top.
+    t, band = _hit(ground, (0.0, -0.20, 0.0), (1.0, 0.02, 0.2))
+    assert band == BAND_SIDEWALK and t == pytest.approx((0.20 - 0.13) / 0.02, rel=1e-12)
+
+
+def test_camber_lowers_the_road_edges_as_a_crown_at_the_centre_line():
+    camber = 0.025
+    ground = _layout(camber=camber)
+    # Independently: a parabolic crown at the centre line s_c whose cross slope at the edges
+    # (half width w from it) is `camber`, E(s) = −camber (s − s_c)² / (2w), seen from the
+    # tangent plane under the camera (s = 0): e(s) = E(s) − E(0) − E'(0) s.
+    s_c, w = (-5.25 + 1.75) / 2, (1.75 + 5.25) / 2
+
+    def crown(s):
+        return -camber * (s - s_c) ** 2 / (2 * w)
+
+    def expected(s):
+        return crown(s) - crown(0.0) - (-camber * (0.0 - s_c) / w) * s
+
+    for s in (-5.25, -3.0, 0.0, 1.0, 1.75):
+        t, band = _hit(ground, (s, -1.6, 20.0), (0.0, 1.0, 0.0))
+        assert band == BAND_CARRIAGEWAY
+        # Hit at y = −e(s): t = 1.6 − e(s).
+        assert t == pytest.approx(1.6 - expected(s), abs=1e-12)
+    assert expected(-5.25) == pytest.approx(-camber * 5.25**2 / 7.0)  # ~ −9.8 cm at the left
+    # Seen from the camera, the flat-ground model is wrong only away from it.
+    assert abs(float(ground.elevation(1.0, 5.0))) < 0.004
+    assert float(ground.elevation(-5.25, 5.0)) < -0.09
+
+
+def test_a_vertical_curve_gives_the_road_height_of_the_parabola_then_the_grade():
+    start, length, grade = 15.0, 40.0, -0.05  # a crest: the road falls away beyond it
+    ground = _layout(curve_start=start, curve_length=length, curve_grade=grade)
+    for a, expected in (
+        (10.0, 0.0),
+        (15.0, 0.0),
+        (35.0, grade * 20.0**2 / (2 * length)),  # −0.25 m half-way through the curve
+        (55.0, grade * length / 2),  # −1 m at its end
+        (80.0, grade * length / 2 + grade * 25.0),  # then the full grade: −2.25 m
+    ):
+        t, _ = _hit(ground, (0.0, -3.0, a), (0.0, 1.0, 0.0))
+        assert t == pytest.approx(3.0 - expected, abs=1e-12), a
+    # A camera ray along the road meets the crest's far side exactly where the parabola is.
+    direction = np.array([0.0, 0.08, 1.0])
+    t, _ = _hit(ground, CAMERA, direction)
+    assert math.isfinite(t) and t > 1.6 / 0.08  # farther than on the tangent plane
+    point = CAMERA + t * direction
+    assert point[1] == pytest.approx(-float(ground.along_elevation(point[2])), abs=1e-9)
+    assert point[1] > 0.01  # below the tangent plane
+    # The grade at the end: slope of the hits 1 m apart is the grade.
+    heights = [3.0 - _hit(ground, (0.0, -3.0, a), (0.0, 1.0, 0.0))[0] for a in (90.0, 91.0)]
+    assert heights[1] - heights[0] == pytest.approx(grade, abs=1e-9)
+
+
+def test_terrain_rises_away_from_the_sidewalk_then_levels_off():
+    ground = _layout(kerb_height=0.12, terrain_grade=0.2, terrain_rise=1.0)
+    outer = 1.75 + 2.0
+    rises = []
+    for s in (outer + 1.0, outer + 3.0, outer + 5.0, outer + 10.0, -5.25 - 2.0 - 3.0):
+        t, band = _hit(ground, (s, -5.0, 20.0), (0.0, 1.0, 0.0))
+        assert band == BAND_TERRAIN
+        rises.append(5.0 - t - 0.12)
+    np.testing.assert_allclose(rises, [0.2, 0.6, 1.0, 1.0, 0.6], atol=1e-12)
+
+
+def test_ground_pixels_lie_on_the_surface_and_labels_name_their_part():
+    """Every ground pixel's depth puts its point on the surface e(s, a) computed in NumPy
+    (`GroundLayout.elevation`, not the intersection kernel), kerb-face pixels on the kerb's
+    vertical line between road and sidewalk level; labels follow the part."""
+    kinds = set()
+    for index in range(4):
+        scene, rng = _scene(index, RELIEF)
+        rendered = render_scene(scene, rng)
+        height, width = scene.image_size
+        rays = _rays(scene.K, height, width) @ scene.rotation
+        ground = scene.ground
+        cos, sin = math.cos(ground.road_yaw), math.sin(ground.road_yaw)
+        on_ground = rendered.owner == OWNER_GROUND
+        # float64 points from the float32 depth: ~1e-7 relative.
+        points = scene.camera_position + rendered.depth[..., None].astype(np.float64) * rays
+        lateral = points[..., 0] * cos - points[..., 2] * sin
+        along = points[..., 0] * sin + points[..., 2] * cos
+        gap = points[..., 1] + ground.elevation(lateral, along)
+        tolerance = 2e-7 * rendered.depth + 1e-6
+        kerb = rendered.band == BAND_KERB
+        top = on_ground & ~kerb
+        assert np.all(np.abs(gap[top]) <= tolerance[top])
+        kerbs = np.array([ground.side_edges(side)[0] for side in (-1, 1)])
+        nearest_kerb = kerbs[np.argmin(np.abs(lateral[kerb][:, None] - kerbs), 1)]
+        assert np.all(np.abs(lateral[kerb] - nearest_kerb) <= tolerance[kerb])
+        road_level = -ground.camber_coefficient * nearest_kerb**2 + ground.along_elevation(
+            along[kerb]
+        )
+        up = -points[..., 1][kerb]
+        assert np.all((up >= road_level - 1e-5) & (up <= road_level + ground.kerb_height + 1e-5))
+        labels = rendered.labels
+        assert np.all(labels[kerb] == LABEL_SIDEWALK)
+        assert np.all(labels[rendered.band == BAND_SIDEWALK] == LABEL_SIDEWALK)
+        assert np.all(labels[rendered.band == BAND_TERRAIN] == LABEL_TERRAIN)
+        assert np.all(np.isin(labels[rendered.band == BAND_CARRIAGEWAY], (LABEL_ROAD, 9)))
+        kinds |= set(np.unique(rendered.band[on_ground]).tolist())
+    assert kinds == {BAND_CARRIAGEWAY, BAND_KERB, BAND_SIDEWALK, BAND_TERRAIN}
+
+
+def test_a_lidar_fit_near_the_car_gives_the_true_plane_and_the_far_road_departs():
+    from ed_jax.geometry import plane_depth
+
+    far_off = []
+    for index in range(6):
+        example = generate_example(index, split="test", config=SceneConfig(image_size=(96, 320)))
+        height, width = example["labels"].shape
+        rays = _rays(example["K"], height, width)
+        sparse = example["sparse_depth"]
+        near_road = (example["labels"] == LABEL_ROAD) & (sparse > 0) & (sparse < 12.0)
+        points = sparse[near_road][:, None] * rays[near_road]  # camera frame
+        points = points[np.abs(points[:, 0]) < 2.0]
+        assert len(points) > 30
+        # Least-squares plane n·X = d through the near LiDAR road returns.
+        centroid = points.mean(0)
+        normal = np.linalg.svd(points - centroid)[2][-1]
+        normal *= np.sign(normal[1])
+        true_normal = example["plane_normal"].astype(np.float64)
+        angle = math.degrees(math.acos(min(float(normal @ true_normal), 1.0)))
+        assert angle < 0.5, (index, angle)
+        assert abs(float(normal @ centroid) - float(example["plane_offset"])) < 0.03
+        # The true plane's depth on the far road (> 30 m) is off by percents.
+        plane, _ = plane_depth(
+            example["K"], example["plane_normal"], example["plane_offset"], height, width,
+            max_depth=1e4,
+        )  # fmt: skip
+        far_road = (example["labels"] == LABEL_ROAD) & (example["depth"] > 30.0)
+        if far_road.sum() > 20:
+            relative = np.abs(np.asarray(plane)[far_road] / example["depth"][far_road] - 1.0)
+            far_off.append(float(np.median(relative)))
+    assert len(far_off) >= 3 and max(far_off) > 0.05, far_off
+
+
+def test_ground_shape_settings_are_checked():
+    with pytest.raises(ValueError, match="kerb_probability"):
+        SceneConfig(kerb_probability=1.5)
+    with pytest.raises(ValueError, match="camber_range"):
+        SceneConfig(camber_range=(0.03, 0.01))
+    with pytest.raises(ValueError, match="curve_length_range"):
+        SceneConfig(curve_length_range=(0.0, 10.0))
+
+
+def test_scalar_and_array_elevations_agree_and_sunk_boxes_leave_no_gap():
+    for index in range(3):
+        scene, _ = _scene(index, RELIEF)
+        ground = scene.ground
+        pick = np.random.default_rng(index)
+        s, a = pick.uniform(-40, 40, 200), pick.uniform(-10, 120, 200)
+        scalar = [ground.elevation_at(float(si), float(ai)) for si, ai in zip(s, a, strict=True)]
+        np.testing.assert_allclose(scalar, ground.elevation(s, a), atol=1e-12)
+        cos, sin = math.cos(ground.road_yaw), math.sin(ground.road_yaw)
+        for primitive in scene.primitives:
+            if primitive.label not in (11, 12, 13) or primitive.shape != "box":
+                continue  # buildings, walls, fences: sunk into the ground
+            bottom_y = primitive.centre[1] + primitive.half_size[1]
+            c, s_ = math.cos(primitive.yaw), math.sin(primitive.yaw)
+            for u in (-1, 0, 1):
+                for w in (-1, 0, 1):
+                    local = (u * primitive.half_size[0], w * primitive.half_size[2])
+                    x = primitive.centre[0] + local[0] * c + local[1] * s_
+                    z = primitive.centre[2] - local[0] * s_ + local[1] * c
+                    ground_y = -ground.elevation_at(x * cos - z * sin, x * sin + z * cos)
+                    assert bottom_y >= ground_y + 0.99

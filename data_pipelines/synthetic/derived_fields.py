@@ -3,6 +3,12 @@
 The paper computes them offline, once per image (§4.1); `add_derived_fields` does that when a
 dataset is built, and the input pipeline can call it on the fly instead. The computation is
 `ed_jax.model_inputs`' (the one place that builds what the network reads).
+
+An example may say what a camera-only system would have seen: ``prior_labels`` (a segmenter's
+labels), ``prior_plane_normal`` / ``prior_plane_offset`` (the plane it assumes) and, only when
+its objects are known instances, ``prior_instances``. The derived fields then read those, and
+the truth (``labels``, ``plane_*``, ``instances``) is left for evaluation; without them (real
+data, whose labels and plane are already what the camera gives) they read the example's own.
 """
 
 from __future__ import annotations
@@ -17,6 +23,26 @@ from ed_jax.model_inputs import embodied_depth_and_text, scene_text
 DERIVED_KEYS = ("embodied_depth", "caption", "depth_text")
 
 
+def prior_inputs(example: Mapping[str, Any]) -> dict[str, Any]:
+    """The plane, labels and instances the embodied prior and the text of ``example`` read.
+
+    Returns:
+      {"plane_normal": [3], "plane_offset": [], "labels": [H, W], "instances": [H, W] or
+      None}: the ``prior_*`` fields where the example has them (``prior_labels`` without
+      ``prior_instances`` means objects come from connected components), else its own.
+    """
+    if "prior_labels" in example:
+        labels, instances = example["prior_labels"], example.get("prior_instances")
+    else:
+        labels, instances = example["labels"], example.get("instances")
+    return {
+        "plane_normal": example.get("prior_plane_normal", example["plane_normal"]),
+        "plane_offset": example.get("prior_plane_offset", example["plane_offset"]),
+        "labels": labels,
+        "instances": instances,
+    }
+
+
 def compute_embodied_depth(
     example: Mapping[str, Any], *, max_depth: float = 80.0, fill: str = "fast"
 ) -> np.ndarray:
@@ -24,19 +50,20 @@ def compute_embodied_depth(
 
     Args:
       example: with `K` [3, 3], `plane_normal` [3], `plane_offset` [], `labels` [H, W] uint8
-        and optionally `instances` [H, W].
+        and optionally `instances` [H, W], or their `prior_*` versions (`prior_inputs`).
       max_depth: metres; plane depths beyond are invalid before filling.
       fill: hole filling of `ed_jax.embodied.embodied_depth_stages` ("fast" or "telea").
 
     Returns:
       [H, W] float32 metres, > 0 everywhere.
     """
+    prior = prior_inputs(example)
     return embodied_depth_and_text(
         example["K"],
-        example["plane_normal"],
-        example["plane_offset"],
-        example["labels"],
-        instances=example.get("instances"),
+        prior["plane_normal"],
+        prior["plane_offset"],
+        prior["labels"],
+        instances=prior["instances"],
         max_depth=max_depth,
         fill=fill,
         text=False,
@@ -52,7 +79,8 @@ def compute_text_fields(
     the ground truth.
 
     Args:
-      example: with `labels` [H, W] and optionally `instances` [H, W].
+      example: with `labels` [H, W] and optionally `instances` [H, W], or their `prior_*`
+        versions (`prior_inputs`).
       embodied_depth: [H, W] metres.
       captioner: anything with `.caption(labels, instances)`; default
         `ed_jax.text.SceneCaptioner()`.
@@ -60,9 +88,8 @@ def compute_text_fields(
     Returns:
       {"caption": str, "depth_text": the depth sentences joined by spaces, nearest first}.
     """
-    return scene_text(
-        embodied_depth, example["labels"], example.get("instances"), captioner=captioner
-    )
+    prior = prior_inputs(example)
+    return scene_text(embodied_depth, prior["labels"], prior["instances"], captioner=captioner)
 
 
 def add_derived_fields(

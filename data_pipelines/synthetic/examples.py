@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 
 from data_pipelines.synthetic.derived_fields import add_derived_fields
+from data_pipelines.synthetic.label_noise import LABEL_NOISE_MODES, apply_label_noise
+from data_pipelines.synthetic.prior_camera import PRIOR_CAMERAS, prior_plane
 from data_pipelines.synthetic.render import render_scene
 from data_pipelines.synthetic.scene import (
     SceneConfig,
@@ -36,6 +38,9 @@ DENSE_KEYS = (
     "camera_height",
     "camera_pitch",
     "camera_roll",
+    "prior_labels",
+    "prior_plane_normal",
+    "prior_plane_offset",
 )
 OBJECT_KEYS = ("label", "instance", "shape", "position", "size", "yaw", "pixel_count")
 
@@ -48,6 +53,8 @@ def generate_example(
     config: SceneConfig | None = None,
     embodied: bool = False,
     text: bool = False,
+    prior_camera: str = "nominal",
+    label_noise: str = "espnetv2",
 ) -> dict[str, Any]:
     """Renders example `index` of `split`.
 
@@ -58,6 +65,11 @@ def generate_example(
       config: scene distribution before the split's overrides (default: SceneConfig()).
       embodied: also compute `embodied_depth` (needs `ed_jax.embodied`).
       text: also compute `caption` and `depth_text` (needs `ed_jax.text`).
+      prior_camera: the plane the embodied depth and text assume, one of
+        `data_pipelines.synthetic.prior_camera.PRIOR_CAMERAS` ("nominal": 1.65 m, level).
+      label_noise: the labels they read, one of `label_noise.LABEL_NOISE_MODES`
+        ("espnetv2": the renderer's labels through the fitted segmenter-noise model, objects
+        from their connected components; "none": the exact labels and instances).
 
     Returns:
       dict with
@@ -70,8 +82,15 @@ def generate_example(
         objects: dict of [N] / [N, 3] arrays, one row per visible primitive: label, instance,
         shape (0 box, 1 vertical cylinder), position (camera-frame centre, metres), size
         (width, height, length, metres), yaw (radians about the road vertical), pixel_count;
+        prior_labels [H, W] uint8 (the labels the embodied prior and the text read),
+        prior_plane_normal [3] float32 and prior_plane_offset [] float32 metres (the plane
+        they assume; `labels`, `plane_normal` and `plane_offset` stay the truth);
         and, when asked for, embodied_depth [H, W] float32, caption str, depth_text str.
     """
+    if prior_camera not in PRIOR_CAMERAS:
+        raise InputError(f"prior_camera must be one of {PRIOR_CAMERAS}, got {prior_camera!r}")
+    if label_noise not in LABEL_NOISE_MODES:
+        raise InputError(f"label_noise must be one of {LABEL_NOISE_MODES}, got {label_noise!r}")
     scene_config = split_config(split, config)
     rng = np.random.default_rng(split_seed(split, seed, index))
     scene = sample_scene(rng, scene_config)
@@ -96,7 +115,60 @@ def generate_example(
         "camera_roll": np.float32(scene.camera_roll),
         "objects": object_table(scene, rendered.owner),
     }
+    example.update(
+        prior_fields(
+            example,
+            split=split,
+            seed=seed,
+            index=index,
+            prior_camera=prior_camera,
+            label_noise=label_noise,
+            instances=rendered.instances,
+        )
+    )
     return add_derived_fields(example, embodied=embodied, text=text)
+
+
+def prior_fields(
+    truth: dict[str, Any],
+    *,
+    split: str,
+    seed: int,
+    index: int,
+    prior_camera: str,
+    label_noise: str,
+    instances: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """What a camera-only system would see of example `index`: its segmenter's labels and the
+    plane it assumes (the `prior_*` fields of `generate_example`).
+
+    Args:
+      truth: the rendered example's `labels`, `plane_normal` and `plane_offset`.
+      split, seed, index: the example (its random streams).
+      prior_camera, label_noise: as in `generate_example`.
+      instances: the renderer's instance map, kept as `prior_instances` only when
+        `label_noise` is "none".
+
+    Returns:
+      {"prior_plane_normal", "prior_plane_offset", "prior_labels"[, "prior_instances"]}.
+    """
+    # Streams of their own (children of the example's seed), so the render does not depend on
+    # the prior settings and the camera errors do not depend on the label noise.
+    noise_seed, camera_seed = split_seed(split, seed, index).spawn(2)
+    normal, offset = prior_plane(
+        prior_camera,
+        truth["plane_normal"],
+        truth["plane_offset"],
+        np.random.default_rng(camera_seed),
+    )
+    out = {"prior_plane_normal": normal, "prior_plane_offset": offset}
+    if label_noise == "none":
+        out["prior_labels"] = truth["labels"]
+        if instances is not None:
+            out["prior_instances"] = instances
+    else:
+        out["prior_labels"] = apply_label_noise(truth["labels"], np.random.default_rng(noise_seed))
+    return out
 
 
 def object_table(scene, owner: np.ndarray) -> dict[str, np.ndarray]:
@@ -123,7 +195,8 @@ class SyntheticSource:
 
     Attributes:
       num_examples: length of the source.
-      split, seed, config, embodied, text: as in `generate_example`.
+      split, seed, config, embodied, text, prior_camera, label_noise: as in
+        `generate_example`.
     """
 
     num_examples: int
@@ -132,11 +205,21 @@ class SyntheticSource:
     config: SceneConfig | None = None
     embodied: bool = False
     text: bool = False
+    prior_camera: str = "nominal"
+    label_noise: str = "espnetv2"
 
     def __post_init__(self):
         if self.num_examples < 1:
             raise InputError(f"num_examples must be >= 1, got {self.num_examples}")
         split_config(self.split, self.config)  # validates the split name
+        if self.prior_camera not in PRIOR_CAMERAS:
+            raise InputError(
+                f"prior_camera must be one of {PRIOR_CAMERAS}, got {self.prior_camera!r}"
+            )
+        if self.label_noise not in LABEL_NOISE_MODES:
+            raise InputError(
+                f"label_noise must be one of {LABEL_NOISE_MODES}, got {self.label_noise!r}"
+            )
 
     def __len__(self) -> int:
         return self.num_examples
@@ -152,6 +235,8 @@ class SyntheticSource:
             config=self.config,
             embodied=self.embodied,
             text=self.text,
+            prior_camera=self.prior_camera,
+            label_noise=self.label_noise,
         )
 
 
@@ -190,12 +275,15 @@ def generate_arrays(
     embodied: bool = False,
     text: bool = False,
     num_workers: int = 1,
+    prior_camera: str = "nominal",
+    label_noise: str = "espnetv2",
 ) -> dict[str, np.ndarray]:
     """Examples start .. start + num_examples − 1 stacked into arrays (no TFDS, no files).
 
     Args:
       num_examples: >= 1.
-      split, seed, config, embodied, text: as in `generate_example`.
+      split, seed, config, embodied, text, prior_camera, label_noise: as in
+        `generate_example`.
       start: index of the first example.
       num_workers: processes rendering in parallel (each example depends only on its index,
         so the arrays are identical for any number of workers).
@@ -208,7 +296,15 @@ def generate_arrays(
         raise InputError(f"num_examples must be >= 1, got {num_examples}")
     if num_workers < 1:
         raise InputError(f"num_workers must be >= 1, got {num_workers}")
-    options = {"split": split, "seed": seed, "config": config, "embodied": embodied, "text": text}
+    options = {
+        "split": split,
+        "seed": seed,
+        "config": config,
+        "embodied": embodied,
+        "text": text,
+        "prior_camera": prior_camera,
+        "label_noise": label_noise,
+    }
     if num_workers == 1 or num_examples < 2 * num_workers:
         return _generate_chunk(start, num_examples, options)
     import concurrent.futures

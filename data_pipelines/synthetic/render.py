@@ -51,6 +51,7 @@ class RenderedScene:
       labels: [H, W] uint8 Cityscapes label ids.
       instances: [H, W] int32, label * 1000 + k on thing classes, 0 elsewhere.
       owner: [H, W] int32 index of the primitive shown, -1 ground, -2 sky.
+      band: [H, W] int8 part of the ground shown (`ray_casting.BAND_*`), -1 off the ground.
     """
 
     image: np.ndarray
@@ -59,6 +60,7 @@ class RenderedScene:
     labels: np.ndarray
     instances: np.ndarray
     owner: np.ndarray
+    band: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
@@ -137,18 +139,28 @@ def _box_corners(table: np.ndarray) -> np.ndarray:
     return np.stack([x, local[..., 1], z], -1) + centre[:, None]
 
 
-def _shadow_corners(table: np.ndarray, sun: np.ndarray) -> np.ndarray:
-    """[P, 8, 3] corners bounding each primitive's shadow on the flat ground y = 0."""
+def _shadow_corners(table: np.ndarray, sun: np.ndarray, ground_y: tuple) -> np.ndarray:
+    """[P, 16, 3] corners bounding each primitive's shadow on ground between the heights
+    ground_y = (highest, lowest) road-frame y: the primitive's column (radius `reach`) from its
+    top down to the lowest ground, and the squares its top casts onto both levels (the shadow
+    volume between them lies in the hull of these)."""
     half = table[:, ray_casting.HX : ray_casting.HZ + 1]
     centre = table[:, ray_casting.CX : ray_casting.CZ + 1]
     reach = np.hypot(half[:, 0], half[:, 2])[:, None, None]  # [P, 1, 1]
-    foot = centre * np.array([1.0, 0.0, 1.0])
     top_y = centre[:, 1] - half[:, 1]
-    # The top moved along the sun ray down to y = 0 (top_y < 0 and sun_y < 0).
-    tip = foot - (top_y / sun[1])[:, None] * sun * np.array([1.0, 0.0, 1.0])
     offsets = np.array([[-1.0, 0.0, -1.0], [-1.0, 0.0, 1.0], [1.0, 0.0, -1.0], [1.0, 0.0, 1.0]])
     offsets = offsets[None] * reach  # [P, 4, 3]
-    return np.concatenate([foot[:, None] + offsets, tip[:, None] + offsets], 1)
+    upper = np.maximum(ground_y[0], top_y)  # shadows fall only below the primitive's top
+    lower = np.maximum(ground_y[1], top_y)
+    flat = np.array([1.0, 0.0, 1.0])
+    squares = []
+    for level in (upper, lower):
+        # The top moved along the sun ray down to y = level (level >= top_y, sun_y < 0).
+        along_sun = (top_y - level) / sun[1]
+        for point in (centre * flat, centre * flat - along_sun[:, None] * sun * flat):
+            point[:, 1] = level
+            squares.append(point[:, None] + offsets)
+    return np.concatenate(squares, 1)
 
 
 def _screen_rects(scene: Scene, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -178,6 +190,23 @@ def _screen_rects(scene: Scene, corners: np.ndarray) -> tuple[np.ndarray, np.nda
     return rects, visible
 
 
+def surface_vector(ground) -> np.ndarray:
+    """float64 [ray_casting.SURFACE_FIELDS] of a `scene.GroundLayout` (the ground's shape)."""
+    vector = np.zeros(ray_casting.SURFACE_FIELDS)
+    vector[ray_casting.S_COS] = np.cos(ground.road_yaw)
+    vector[ray_casting.S_SIN] = np.sin(ground.road_yaw)
+    vector[ray_casting.S_KERB_L], vector[ray_casting.S_OUTER_L] = ground.side_edges(-1)
+    vector[ray_casting.S_KERB_R], vector[ray_casting.S_OUTER_R] = ground.side_edges(1)
+    vector[ray_casting.S_CAMBER] = ground.camber_coefficient
+    vector[ray_casting.S_KERB_H] = ground.kerb_height
+    vector[ray_casting.S_TERRAIN_GRADE] = ground.terrain_grade
+    vector[ray_casting.S_TERRAIN_RISE] = ground.terrain_rise
+    vector[ray_casting.S_CURVE_START] = ground.curve_start
+    vector[ray_casting.S_CURVE_LENGTH] = ground.curve_length
+    vector[ray_casting.S_CURVE_GRADE] = ground.curve_grade
+    return vector
+
+
 def _ground_vector(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     g = scene.ground
     vector = np.zeros(shading.GROUND_FIELDS)
@@ -190,7 +219,6 @@ def _ground_vector(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     vector[shading.G_PARK_SIDE] = g.parking_side
     vector[shading.G_PARK_W] = g.parking_width
     vector[shading.G_WALK_W] = g.sidewalk_width
-    vector[shading.G_GRADE] = g.slope_grade
     colors = np.stack([g.road_color, g.sidewalk_color, g.terrain_color]).astype(np.float64)
     return vector, colors
 
@@ -242,14 +270,17 @@ def render_scene(
     rects, visible = _screen_rects(scene, _box_corners(table))
     order = np.nonzero(visible)[0]
     order = order[np.argsort(rects[order, 4], kind="stable")]  # front to back
-    depth, owner, on_slope = ray_casting.cast_primary(
-        directions, origin, table, rects, order, ground.slope_start, ground.slope_grade, FAR_CLIP
+    surface = surface_vector(ground)
+    depth, owner, band = ray_casting.cast_primary(
+        directions, origin, table, rects, order, surface, FAR_CLIP
     )
     sky = owner == OWNER_SKY
     points = origin + np.where(sky, 0.0, depth)[..., None] * directions
 
     sun = scene.sun_direction
-    shadow_rects, shadow_visible = _screen_rects(scene, _shadow_corners(table, sun))
+    low, high = ground.elevation_bounds()
+    shadow_corners = _shadow_corners(table, sun, (-high, -low))
+    shadow_rects, shadow_visible = _screen_rects(scene, shadow_corners)
     casters = np.nonzero(shadow_visible & (shadow_rects[:, 4] <= SHADOW_MAX_DISTANCE))[0]
     shadow = ray_casting.cast_shadows(points, owner, sun, table, shadow_rects, casters)
 
@@ -257,7 +288,7 @@ def render_scene(
     image, labels, instances = shading.shade(
         depth,
         owner,
-        on_slope,
+        band,
         shadow,
         directions,
         origin,
@@ -266,6 +297,7 @@ def render_scene(
         np.array([p.instance for p in primitives], np.int32),
         np.array([p.color for p in primitives], np.float64).reshape(-1, 3),
         ground_vector,
+        surface,
         ground_colors,
         sun,
         float(scene.ambient),
@@ -283,4 +315,4 @@ def render_scene(
     sample = z_depth[rows, cols]
     returned = (sample > 0) & (sample * ray_length <= lidar_max_range)
     sparse[rows[returned], cols[returned]] = sample[returned]
-    return RenderedScene(image, z_depth, sparse, labels, instances, owner)
+    return RenderedScene(image, z_depth, sparse, labels, instances, owner, band)

@@ -49,13 +49,16 @@ class SyntheticRoadsConfig(tfds.core.BuilderConfig):
 class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
     """Procedural road scenes with exact depth, labels, instances, camera and ground plane."""
 
-    VERSION = tfds.core.Version("1.2.0")
+    VERSION = tfds.core.Version("1.3.0")
     RELEASE_NOTES = {
         "1.0.0": "First release.",
         "1.1.0": "Cars parked in the camera's own lane stand >= 7 m ahead (they could surround"
         " the camera).",
         "1.2.0": "embodied depth: upright objects cut by the bottom border take the bottom"
         " row's plane depth (their contact lies below the image), not an inpainted one.",
+        "1.3.0": "prior_labels, prior_plane_normal, prior_plane_offset: what the embodied depth"
+        " and text read (ESPNetv2-like labels, nominal camera); KITTI-calibrated camera spread;"
+        " ground only nearly a plane (kerbs, camber, vertical curves, rising terrain).",
     }
     BUILDER_CONFIGS = [
         SyntheticRoadsConfig(name="default", description="96 x 320, the CPU training size."),
@@ -101,6 +104,9 @@ class SyntheticRoads(tfds.core.GeneratorBasedBuilder):
             "camera_height": tfds.features.Scalar(dtype=np.float32),
             "camera_pitch": tfds.features.Scalar(dtype=np.float32),
             "camera_roll": tfds.features.Scalar(dtype=np.float32),
+            "prior_labels": image_tensor(np.uint8),
+            "prior_plane_normal": tfds.features.Tensor(shape=(3,), dtype=np.float32),
+            "prior_plane_offset": tfds.features.Scalar(dtype=np.float32),
             "objects": tfds.features.Sequence(
                 {
                     "label": tfds.features.Scalar(dtype=np.int32),

@@ -1,9 +1,23 @@
 """Random road scenes (camera, ground layout, objects, light) for the synthetic dataset.
 
-A scene is described in the *road frame*: x right, y down, z forward, metres, the flat ground is
-y = 0 and the camera sits at (0, −height, 0). The road runs along the direction
-(sin road_yaw, 0, cos road_yaw); a point's lateral coordinate is s = x·cos − z·sin and its
-along-road coordinate a = x·sin + z·cos. The camera rotation (pitch, roll) follows
+A scene is described in the *road frame*: x right, y down, z forward, metres; y = 0 is the
+road's tangent plane under the camera, which sits at (0, −height, 0). The road runs along the
+direction (sin road_yaw, 0, cos road_yaw); a point's lateral coordinate is s = x·cos − z·sin and
+its along-road coordinate a = x·sin + z·cos.
+
+The ground is only nearly that plane: its elevation (metres up, y = −e) is
+e(s, a) = C(s) + V(a) (`GroundLayout.elevation`), with
+  C: on the carriageway (road and parking) the camber −q·s², q = camber / (2 · half road width)
+     (a parabolic crown whose cross slope at the road's edges is `camber`, seen from the tangent
+     plane under the camera); sidewalks flat, a kerb height above the carriageway's edge (a
+     vertical kerb face at the edge); terrain rising from the sidewalk's outer edge with
+     `terrain_grade` until it is `terrain_rise` higher, then flat;
+  V: level up to `curve_start` metres ahead, then a parabolic vertical curve of
+     `curve_length` metres to the grade `curve_grade` (a sag when > 0, a crest when < 0),
+     then that grade.
+Both are 0 with zero slope at the camera, so `Scene.plane_normal/offset` (the tangent plane) is
+what a LiDAR fit of the road near the car gives, while the far road and the sidewalks depart
+from it. The camera rotation (pitch, roll) follows
 `ed_jax.geometry.plane_from_height_pitch_roll`: X_cam = R (X_road − C) with
 R = R_z(roll) R_x(pitch), so the ground plane in the camera frame is n = R (0, 1, 0) and
 offset = height.
@@ -12,6 +26,7 @@ offset = height.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -61,8 +76,18 @@ class SceneConfig:
         (weighted by their lengths).
       camera_pitch_ranges_deg: degrees, > 0 looks down; drawn like the height.
       camera_roll_ranges_deg: degrees; drawn like the height.
-      slope_probability: chance that the ground beyond `slope_start` is a gentle ramp.
-      max_slope_grade: largest |rise / run| of the ramp.
+      kerb_probability: chance that the sidewalks are raised (else flush with the road).
+      kerb_height_range: metres, the kerb's step when raised.
+      camber_probability: chance that the road has a camber (else it is flat across).
+      camber_range: cross slope at the road's edges (rise / run) when cambered.
+      grade_change_probability: chance of a vertical curve ahead (else the road stays level).
+      curve_start_range: metres ahead where the vertical curve begins.
+      curve_length_range: metres, length of the vertical curve (> 0).
+      max_grade: largest |grade| after the curve; |grade| is drawn from [max_grade / 4,
+        max_grade] with a random sign (crest or sag).
+      terrain_rise_probability: chance that the terrain beside the sidewalks rises.
+      terrain_grade_range: rise / run of the rising terrain.
+      terrain_rise_range: metres, how much higher the terrain gets before it levels off.
       lidar_beams: scan lines of the simulated LiDAR (HDL-64E like, +2° to −24.8°).
       lidar_dropout: fraction of LiDAR returns removed at random.
       lidar_max_range: metres; farther returns are dropped.
@@ -71,11 +96,22 @@ class SceneConfig:
     """
 
     image_size: tuple[int, int] = (96, 320)
-    camera_height_ranges: tuple[ValueRange, ...] = ((1.4, 1.9),)
-    camera_pitch_ranges_deg: tuple[ValueRange, ...] = ((-2.0, 2.0),)
-    camera_roll_ranges_deg: tuple[ValueRange, ...] = ((-2.0, 2.0),)
-    slope_probability: float = 0.25
-    max_slope_grade: float = 0.05
+    # The spread of the cameras fitted to LiDAR on real KITTI frames (KITTI_CAMERA_RANGES of
+    # data_pipelines/synthetic/prior_camera.py, which gives the command and the fitted values).
+    camera_height_ranges: tuple[ValueRange, ...] = ((1.58, 1.74),)
+    camera_pitch_ranges_deg: tuple[ValueRange, ...] = ((-1.41, 1.09),)
+    camera_roll_ranges_deg: tuple[ValueRange, ...] = ((-1.48, -0.12),)
+    kerb_probability: float = 0.85
+    kerb_height_range: ValueRange = (0.10, 0.15)
+    camber_probability: float = 0.85
+    camber_range: ValueRange = (0.01, 0.03)
+    grade_change_probability: float = 0.75
+    curve_start_range: ValueRange = (10.0, 35.0)
+    curve_length_range: ValueRange = (20.0, 80.0)
+    max_grade: float = 0.06
+    terrain_rise_probability: float = 0.6
+    terrain_grade_range: ValueRange = (0.02, 0.1)
+    terrain_rise_range: ValueRange = (0.1, 0.8)
     lidar_beams: int = 64
     lidar_dropout: float = 0.1
     lidar_max_range: float = 120.0
@@ -92,8 +128,30 @@ class SceneConfig:
                 raise InputError(f"{name} must be non-empty (low, high) pairs, got {ranges}")
         if min(low for low, _ in self.camera_height_ranges) <= 0:
             raise InputError(f"camera_height_ranges must be > 0 m, got {self.camera_height_ranges}")
-        if not 0.0 <= self.slope_probability <= 1.0:
-            raise InputError(f"slope_probability must be in [0, 1], got {self.slope_probability}")
+        for name in (
+            "kerb_probability",
+            "camber_probability",
+            "grade_change_probability",
+            "terrain_rise_probability",
+        ):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in (
+            "kerb_height_range",
+            "camber_range",
+            "curve_start_range",
+            "curve_length_range",
+            "terrain_grade_range",
+            "terrain_rise_range",
+        ):
+            low_high = getattr(self, name)
+            if len(low_high) != 2 or not 0.0 <= low_high[0] <= low_high[1]:
+                raise InputError(f"{name} must be a (low, high) pair with 0 <= low <= high, got"
+                                 f" {low_high}")  # fmt: skip
+        if self.curve_length_range[0] <= 0:
+            raise InputError(f"curve_length_range must be > 0 m, got {self.curve_length_range}")
+        if not 0.0 <= self.max_grade < 0.3:
+            raise InputError(f"max_grade must be in [0, 0.3), got {self.max_grade}")
         if not 0.0 <= self.lidar_dropout < 1.0:
             raise InputError(f"lidar_dropout must be in [0, 1), got {self.lidar_dropout}")
 
@@ -117,6 +175,7 @@ SPLITS = {
         config_overrides={
             "camera_height_ranges": ((1.0, 1.3), (2.0, 2.4)),
             "camera_pitch_ranges_deg": ((-5.0, -3.0), (3.0, 5.0)),
+            "camera_roll_ranges_deg": ((-2.0, 2.0),),  # the roll of earlier versions
         },
     ),
 }
@@ -164,7 +223,13 @@ class Primitive:
 
 @dataclasses.dataclass(frozen=True)
 class GroundLayout:
-    """Lateral bands of the ground (metres of s) and the optional ramp."""
+    """Lateral bands of the ground (metres of s) and the shape of its surface (module doc).
+
+    Attributes (beyond the bands): camber: cross slope at the road's edges; kerb_height:
+    metres (0 = flush sidewalks); curve_start, curve_length: metres of a (curve_start = inf:
+    no curve); curve_grade: the grade after the curve; terrain_grade: rise / run of the
+    terrain beyond the sidewalks; terrain_rise: metres it rises before levelling off.
+    """
 
     road_yaw: float
     road_left: float
@@ -173,11 +238,106 @@ class GroundLayout:
     parking_side: int  # −1 left, +1 right, 0 none
     parking_width: float
     sidewalk_width: float
-    slope_start: float
-    slope_grade: float
+    camber: float
+    kerb_height: float
+    curve_start: float
+    curve_length: float
+    curve_grade: float
+    terrain_grade: float
+    terrain_rise: float
     road_color: np.ndarray
     sidewalk_color: np.ndarray
     terrain_color: np.ndarray
+
+    def side_edges(self, side: int) -> tuple[float, float]:
+        """(kerb, outer sidewalk edge) lateral positions on `side` (−1 left, +1 right)."""
+        edge = self.road_right if side > 0 else self.road_left
+        if self.parking_side == side:
+            edge += side * self.parking_width
+        return edge, edge + side * self.sidewalk_width
+
+    @property
+    def camber_coefficient(self) -> float:
+        """q of the carriageway's elevation −q·s² (metres⁻¹)."""
+        return self.camber / (self.road_right - self.road_left)
+
+    def lateral_elevation(self, s) -> np.ndarray:
+        """C(s): the lateral profile, metres up (module doc); s in metres, any shape."""
+        s = np.asarray(s, np.float64)
+        q = self.camber_coefficient
+        out = -q * s * s
+        for side in (-1, 1):
+            kerb, outer = self.side_edges(side)
+            beyond = side * (s - kerb) > 0
+            top = -q * kerb * kerb + self.kerb_height
+            away = np.maximum(side * (s - outer), 0.0)
+            rise = np.minimum(self.terrain_grade * away, self.terrain_rise)
+            out = np.where(beyond, top + rise, out)
+        return out
+
+    def along_elevation(self, a) -> np.ndarray:
+        """V(a): the along-road profile, metres up (module doc); a in metres, any shape."""
+        a = np.asarray(a, np.float64)
+        if self.curve_grade == 0.0 or not math.isfinite(self.curve_start):
+            return np.zeros_like(a)
+        into = np.clip(a - self.curve_start, 0.0, self.curve_length)
+        after = np.maximum(a - self.curve_start - self.curve_length, 0.0)
+        return self.curve_grade * (into * into / (2.0 * self.curve_length) + after)
+
+    def elevation(self, s, a) -> np.ndarray:
+        """e(s, a) = C(s) + V(a), metres up (the road frame's y of the ground is −e)."""
+        return self.lateral_elevation(s) + self.along_elevation(a)
+
+    @functools.cached_property
+    def _lateral_constants(self):
+        return self.camber_coefficient, self.side_edges(-1), self.side_edges(1)
+
+    def elevation_at(self, s: float, a: float) -> float:
+        """`elevation` of one point in plain floats (placing primitives calls it ~200 times a
+        scene, where NumPy's per-call overhead tripled the scene sampling time)."""
+        q, (kerb_l, outer_l), (kerb_r, outer_r) = self._lateral_constants
+        if s > kerb_r:
+            rise = min(self.terrain_grade * max(s - outer_r, 0.0), self.terrain_rise)
+            lateral = -q * kerb_r * kerb_r + self.kerb_height + rise
+        elif s < kerb_l:
+            rise = min(self.terrain_grade * max(outer_l - s, 0.0), self.terrain_rise)
+            lateral = -q * kerb_l * kerb_l + self.kerb_height + rise
+        else:
+            lateral = -q * s * s
+        along = 0.0
+        if self.curve_grade != 0.0 and math.isfinite(self.curve_start):
+            into = min(max(a - self.curve_start, 0.0), self.curve_length)
+            after = max(a - self.curve_start - self.curve_length, 0.0)
+            along = self.curve_grade * (into * into / (2.0 * self.curve_length) + after)
+        return lateral + along
+
+    def lowest_elevation(self, s_range: ValueRange, a_range: ValueRange) -> float:
+        """The exact minimum of e over the rectangle s_range × a_range (metres).
+
+        V is monotone and C, going out from the camera, falls (camber), steps up (kerb), then
+        only rises, so the minimum lies at the rectangle's ends or just inside a kerb.
+        """
+        s_lo, s_hi = s_range
+        a_lo, a_hi = a_range
+        q = self.camber_coefficient
+        lateral = min(self.elevation_at(s_lo, 0.0), self.elevation_at(s_hi, 0.0))
+        for side in (-1, 1):
+            kerb, _ = self.side_edges(side)
+            if s_lo <= kerb <= s_hi:
+                lateral = min(lateral, -q * kerb * kerb)
+        along = min(self.elevation_at(0.0, a_lo), self.elevation_at(0.0, a_hi))
+        return lateral + along
+
+    def elevation_bounds(self) -> tuple[float, float]:
+        """(lowest, highest) elevation of the ground where it can be seen (|s| <= 300 m,
+        −50 <= a <= 250 m, behind the backdrop), metres."""
+        s_range, a_range = (-300.0, 300.0), (-50.0, 250.0)
+        edges = [self.side_edges(side)[0] for side in (-1, 1)]
+        top = max(float(self.lateral_elevation(np.array(s_range)).max()), 0.0)
+        along = self.along_elevation(np.array(a_range))
+        high = top + float(along.max()) + max(self.kerb_height, 0.0)
+        low = -self.camber_coefficient * max(e * e for e in edges) + float(along.min())
+        return low, high
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,9 +415,8 @@ class _Placer:
         self.counters: dict[int, int] = {}
 
     def ground_y(self, s: float, a: float) -> float:
-        z = -s * self.sin + a * self.cos
-        g = self.ground
-        return -g.slope_grade * (z - g.slope_start) if z > g.slope_start else 0.0
+        """Road-frame y of the ground at (s, a)."""
+        return -self.ground.elevation_at(s, a)
 
     @staticmethod
     def _covers_camera(shape, centre, half, yaw, margin=_CAMERA_CLEARANCE) -> bool:
@@ -274,7 +433,18 @@ class _Placer:
         x = s * self.cos + a * self.sin
         z = -s * self.sin + a * self.cos
         width, height, length = size
-        base_y = self.ground_y(s, a) - lift
+        if lift < 0:
+            # Sunk into the ground: stand on the lowest ground under the footprint, so that
+            # no slope, camber or kerb leaves a gap under it.
+            jitter = abs(yaw_jitter) if shape == "box" else 0.0
+            half_s = 0.5 * (width * math.cos(jitter) + length * math.sin(jitter))
+            half_a = 0.5 * (width * math.sin(jitter) + length * math.cos(jitter))
+            lowest = self.ground.lowest_elevation(
+                (s - half_s, s + half_s), (a - half_a, a + half_a)
+            )
+            base_y = -lowest - lift
+        else:
+            base_y = self.ground_y(s, a) - lift
         centre = np.array([x, base_y - height / 2.0, z])
         half = np.array([width / 2.0, height / 2.0, length / 2.0])
         yaw = self.yaw + yaw_jitter if shape == "box" else 0.0
@@ -306,7 +476,8 @@ _FACADE_COLORS = np.array(
 )
 
 
-# Boxes are sunk into the ground so that a ramp never leaves a gap under them.
+# Boxes are sunk into the ground (below its lowest point under them) so that the ground's
+# relief never leaves a gap under them.
 _SINK_SIDE = 1.0
 _SINK_BACKDROP = 6.0
 
@@ -340,7 +511,19 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
     # The camera drives near the centre of its lane.
     road_left = -(camera_lane + 0.5) * lane_width + rng.normal(0.0, 0.2)
     road_right = road_left + n_lanes * lane_width
-    has_slope = rng.random() < config.slope_probability
+    # Every shape parameter is drawn, used or not, so that configs that differ only in the
+    # probabilities give the same scenes otherwise.
+    has_kerb = rng.random() < config.kerb_probability
+    has_camber = rng.random() < config.camber_probability
+    has_curve = rng.random() < config.grade_change_probability
+    has_rise = rng.random() < config.terrain_rise_probability
+    kerb_height = rng.uniform(*config.kerb_height_range)
+    camber = rng.uniform(*config.camber_range)
+    curve_start = rng.uniform(*config.curve_start_range)
+    curve_length = rng.uniform(*config.curve_length_range)
+    grade = rng.uniform(config.max_grade / 4.0, config.max_grade) * rng.choice([-1.0, 1.0])
+    terrain_grade = rng.uniform(*config.terrain_grade_range)
+    terrain_rise = rng.uniform(*config.terrain_rise_range)
     ground = GroundLayout(
         road_yaw=road_yaw,
         road_left=road_left,
@@ -349,8 +532,13 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
         parking_side=int(rng.choice([-1, 0, 0, 1])),
         parking_width=rng.uniform(2.2, 2.6),
         sidewalk_width=rng.uniform(1.5, 4.0),
-        slope_start=rng.uniform(15.0, 40.0) if has_slope else math.inf,
-        slope_grade=rng.uniform(-1.0, 1.0) * config.max_slope_grade if has_slope else 0.0,
+        camber=camber if has_camber else 0.0,
+        kerb_height=kerb_height if has_kerb else 0.0,
+        curve_start=curve_start if has_curve else math.inf,
+        curve_length=curve_length,
+        curve_grade=float(grade) if has_curve else 0.0,
+        terrain_grade=terrain_grade if has_rise else 0.0,
+        terrain_rise=terrain_rise if has_rise else 0.0,
         road_color=_jitter_color(rng, np.array([0.33, 0.33, 0.34]), 0.03),
         sidewalk_color=_jitter_color(rng, np.array([0.62, 0.6, 0.56]), 0.05),
         terrain_color=_jitter_color(rng, np.array([0.33, 0.42, 0.18]), 0.05),
@@ -388,10 +576,7 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
 
 def _side_edges(ground: GroundLayout, side: int) -> tuple[float, float]:
     """(road edge, outer sidewalk edge) lateral positions on `side` (−1 left, +1 right)."""
-    edge = ground.road_right if side > 0 else ground.road_left
-    if ground.parking_side == side:
-        edge += side * ground.parking_width
-    return edge, edge + side * ground.sidewalk_width
+    return ground.side_edges(side)
 
 
 def _place_sides(rng, placer: _Placer, ground: GroundLayout) -> None:
@@ -558,7 +743,7 @@ def _place_backdrop(rng, placer: _Placer) -> None:
             color = _jitter_color(rng, np.array([0.2, 0.34, 0.14]))
             height = rng.uniform(8.0, 20.0)
         # Every block reaches back to ~200 m and overlaps its neighbour by 1 m, so that no ray
-        # slips between two blocks to the horizon; sunk 6 m so that no ramp shows under it.
+        # slips between two blocks to the horizon; sunk 6 m below the lowest ground under it.
         depth = 200.0 - a + rng.uniform(0.0, 20.0)
         size = (width + 1.0, height + _SINK_BACKDROP, depth)
         placer.add("box", label, s + width / 2, a + depth / 2, size, color, lift=-_SINK_BACKDROP)

@@ -13,15 +13,30 @@ import math
 import numba
 import numpy as np
 
-from data_pipelines.synthetic.ray_casting import BOX, COS, CX, CY, CZ, HX, HY, HZ, SHAPE, SIN
+from data_pipelines.synthetic.ray_casting import (
+    BAND_CARRIAGEWAY,
+    BAND_KERB,
+    BAND_SIDEWALK,
+    BOX,
+    COS,
+    CX,
+    CY,
+    CZ,
+    HX,
+    HY,
+    HZ,
+    SHAPE,
+    SIN,
+    ground_normal,
+)
 
 LABEL_ROAD, LABEL_SIDEWALK, LABEL_PARKING, LABEL_TERRAIN, LABEL_SKY = 7, 8, 9, 22, 23
 LABEL_BUILDING, LABEL_FENCE, LABEL_TRAFFIC_LIGHT, LABEL_VEGETATION = 11, 13, 19, 21
 LABEL_PERSON, LABEL_CAR, LABEL_TRUCK, LABEL_BUS = 24, 26, 27, 28
 
 # Ground parameter vector (float64 [GROUND_FIELDS]).
-G_COS, G_SIN, G_LEFT, G_RIGHT, G_LANE, G_LANES, G_PARK_SIDE, G_PARK_W, G_WALK_W, G_GRADE = range(10)
-GROUND_FIELDS = 10
+G_COS, G_SIN, G_LEFT, G_RIGHT, G_LANE, G_LANES, G_PARK_SIDE, G_PARK_W, G_WALK_W = range(9)
+GROUND_FIELDS = 9
 
 _JIT = {"cache": True, "nogil": True}
 
@@ -35,16 +50,29 @@ def _noise(table, a, b, frequency):
 
 
 @numba.njit(**_JIT)
-def _shade_ground(x, z, ground, ground_colors, table, albedo):
-    """Writes the ground albedo at road-frame (x, z) into albedo [3]; returns the label."""
+def _shade_ground(x, z, band, ground, ground_colors, table, albedo):
+    """Writes the ground albedo at road-frame (x, z) into albedo [3]; returns the label.
+
+    `band` (`ray_casting.BAND_*`, from the hit) decides carriageway / sidewalk (kerb face
+    included) / terrain, so that a label always names the surface whose depth the pixel has;
+    the lateral position only splits the carriageway into road and parking, which are one
+    continuous surface.
+    """
     lateral = x * ground[G_COS] - z * ground[G_SIN]
     along = x * ground[G_SIN] + z * ground[G_COS]
     left, right = ground[G_LEFT], ground[G_RIGHT]
     park_left = left - (ground[G_PARK_W] if ground[G_PARK_SIDE] == -1.0 else 0.0)
     park_right = right + (ground[G_PARK_W] if ground[G_PARK_SIDE] == 1.0 else 0.0)
-    walk = ground[G_WALK_W]
     grain = 0.8 + 0.35 * _noise(table, x, z, 3.0) + 0.1 * _noise(table, z, x, 0.5)
-    if left <= lateral <= right:
+    if band == BAND_KERB:
+        # The kerb's vertical face: pale concrete, one sidewalk label.
+        label = LABEL_SIDEWALK
+        for c in range(3):
+            albedo[c] = min(ground_colors[1, c] * 1.2 * grain, 1.0)
+    elif band == BAND_CARRIAGEWAY and not (
+        (ground[G_PARK_SIDE] == -1.0 and lateral < left)
+        or (ground[G_PARK_SIDE] == 1.0 and lateral > right)
+    ):
         label = LABEL_ROAD
         for c in range(3):
             albedo[c] = ground_colors[0, c] * grain
@@ -54,13 +82,13 @@ def _shade_ground(x, z, ground, ground_colors, table, albedo):
             marking = marking or (separator and along % 12.0 < 4.0)
         if marking:
             albedo[:] = 0.85
-    elif park_left <= lateral <= park_right:
+    elif band == BAND_CARRIAGEWAY:
         label = LABEL_PARKING
         for c in range(3):
             albedo[c] = ground_colors[0, c] * 0.85 * grain
         if along % 2.6 < 0.12:
             albedo[:] = 0.8
-    elif park_left - walk <= lateral <= park_right + walk:
+    elif band == BAND_SIDEWALK:
         label = LABEL_SIDEWALK
         factor = grain
         if lateral % 0.6 < 0.04 or along % 0.6 < 0.04:
@@ -160,16 +188,18 @@ def _shade_primitive(px, py, pz, row, label, base, table, albedo, normal):
 
 @numba.njit(**_JIT)
 def shade(
-    depth, owner, on_slope, shadow, directions, origin, primitives, labels_of, instances_of,
-    colors_of, ground, ground_colors, sun, ambient, sky_horizon, sky_zenith, table, sensor,
+    depth, owner, band, shadow, directions, origin, primitives, labels_of, instances_of,
+    colors_of, ground, surface, ground_colors, sun, ambient, sky_horizon, sky_zenith, table,
+    sensor,
 ):  # fmt: skip
     """Image, labels and instances of a ray-cast frame.
 
     Args:
-      depth, owner, on_slope: from `ray_casting.cast_primary`; shadow: from `cast_shadows`.
+      depth, owner, band: from `ray_casting.cast_primary`; shadow: from `cast_shadows`.
       directions: [H, W, 3] road-frame rays; origin: [3] camera position.
       primitives: [P, F] table; labels_of [P] uint8, instances_of [P] int32, colors_of [P, 3].
-      ground: [GROUND_FIELDS] layout; ground_colors: [3, 3] road, sidewalk, terrain albedo.
+      ground: [GROUND_FIELDS] layout (markings, tiles); surface: [ray_casting.SURFACE_FIELDS]
+        the ground's shape (normals); ground_colors: [3, 3] road, sidewalk, terrain albedo.
       sun: [3] unit, towards the sun; ambient: light share of the sky.
       sky_horizon, sky_zenith: [3] sky colours.
       table: [256, 256] float32 value-noise table; sensor: [H, W, 3] float32 sensor noise.
@@ -184,8 +214,6 @@ def shade(
     albedo = np.empty(3)
     normal = np.empty(3)
     color = np.empty(3)
-    grade = ground[G_GRADE]
-    ramp_norm = math.sqrt(1.0 + grade * grade)
     for i in range(height):
         for j in range(width):
             d = directions[i, j]
@@ -204,11 +232,10 @@ def shade(
                 t = depth[i, j]
                 px, py, pz = origin[0] + t * d[0], origin[1] + t * d[1], origin[2] + t * d[2]
                 if k == -1:
-                    labels[i, j] = _shade_ground(px, pz, ground, ground_colors, table, albedo)
-                    if on_slope[i, j]:
-                        normal[0], normal[1], normal[2] = 0.0, -1.0 / ramp_norm, -grade / ramp_norm
-                    else:
-                        normal[0], normal[1], normal[2] = 0.0, -1.0, 0.0
+                    part = band[i, j]
+                    labels[i, j] = _shade_ground(px, pz, part, ground, ground_colors, table,
+                                                 albedo)  # fmt: skip
+                    ground_normal(px, pz, part, surface, normal)
                 else:
                     _shade_primitive(px, py, pz, primitives[k], labels_of[k], colors_of[k],
                                      table, albedo, normal)  # fmt: skip

@@ -28,8 +28,9 @@ TRAIN_KEYS = ("image", "depth", "embodied_depth", "K", "plane_normal", "plane_of
 
 #: Version of the cached synthetic examples (part of the cache key): raised whenever the
 #: rendering or the embodied depth changes, so no stale example is read. 3: rule 0 of the
-#: extended ground.
-SYNTHETIC_DATA_VERSION = 3
+#: extended ground. 4: prior camera and label noise, the KITTI-calibrated camera spread, and
+#: ground only nearly a plane (kerbs, camber, vertical curves, rising terrain).
+SYNTHETIC_DATA_VERSION = 4
 
 
 def synthetic_cache_path(
@@ -39,6 +40,8 @@ def synthetic_cache_path(
     image_size: tuple[int, int],
     seed: int = 0,
     cache_dir: str | pathlib.Path | None = None,
+    prior_camera: str = "nominal",
+    label_noise: str = "espnetv2",
 ) -> pathlib.Path:
     """The ``.npz`` file :func:`synthetic_split` caches these examples in (it may not exist)."""
     cache_dir = pathlib.Path(cache_dir) if cache_dir else default_cache_dir()
@@ -48,6 +51,8 @@ def synthetic_cache_path(
             "n": num_examples,
             "size": list(image_size),
             "seed": seed,
+            "prior_camera": prior_camera,
+            "label_noise": label_noise,
             "version": SYNTHETIC_DATA_VERSION,
         }
     )
@@ -61,6 +66,8 @@ def synthetic_split(
     image_size: tuple[int, int],
     seed: int = 0,
     cache_dir: str | pathlib.Path | None = None,
+    prior_camera: str = "nominal",
+    label_noise: str = "espnetv2",
 ) -> dict[str, np.ndarray]:
     """Rendered examples 0..N-1 of a synthetic split, with embodied depth, caption, depth text.
 
@@ -70,13 +77,23 @@ def synthetic_split(
       image_size: (H, W).
       seed: data set seed.
       cache_dir: cache folder (None: :func:`default_cache_dir`).
+      prior_camera, label_noise: what the embodied depth and text assume and read (see
+        ``data_pipelines.synthetic.examples.generate_example``).
 
     Returns:
       key → [N, ...] arrays: image uint8, depth, embodied_depth (metres), K, plane_normal,
-      plane_offset, labels, camera_height, camera_pitch, and caption / depth_text ([N] str).
+      plane_offset, labels (the truth), prior_plane_normal, prior_plane_offset, prior_labels
+      (what the embodied depth and text used), camera_height, camera_pitch, and caption /
+      depth_text ([N] str).
     """
     path = synthetic_cache_path(
-        split, num_examples, image_size=image_size, seed=seed, cache_dir=cache_dir
+        split,
+        num_examples,
+        image_size=image_size,
+        seed=seed,
+        cache_dir=cache_dir,
+        prior_camera=prior_camera,
+        label_noise=label_noise,
     )
     if path.is_file():
         with np.load(path, allow_pickle=False) as archive:
@@ -88,6 +105,8 @@ def synthetic_split(
         config=SceneConfig(image_size=tuple(image_size)),
         embodied=True,
         text=True,
+        prior_camera=prior_camera,
+        label_noise=label_noise,
     )
     arrays = {k: (np.asarray(v, dtype=str) if v.dtype == object else v) for k, v in arrays.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -133,6 +152,8 @@ class SyntheticSource:
             image_size=config.model.image_size,
             seed=config.data.seed,
             cache_dir=config.data.cache_dir or None,
+            prior_camera=config.data.prior_camera,
+            label_noise=config.data.label_noise,
         )
         return add_text_features(
             arrays,
@@ -144,11 +165,13 @@ class SyntheticSource:
         )
 
     def train_batches(self, featurizer, *, batch_size, shard_index=0, shard_count=1, log=print):
-        if shard_count != 1:
-            raise InputError(
-                "the synthetic roads train on one process (they fit in memory); got "
-                f"{shard_count} processes: use data.dataset='kitti_eigen' for multi-host runs"
-            )
+        """Batches of ``batch_size`` examples: process ``shard_index``'s slice of every global
+        batch of ``batch_size * shard_count``.
+
+        Every process renders (or reads from the cache) the whole training set, which fits in
+        memory, and walks the one-process order of global batches, so a run on P processes
+        trains on exactly the batches of a one-process run of the same global batch.
+        """
         began = time.perf_counter()
         train = self.arrays("train", featurizer)
         log(
@@ -156,9 +179,29 @@ class SyntheticSource:
             f"{time.perf_counter() - began:.1f} s"
         )
         keys = ["image", "depth", "embodied_depth"] + (["text_feature"] if featurizer else [])
-        return ArrayBatchIterator({k: train[k] for k in keys}, batch_size, seed=self.config.seed)
+        return ArrayBatchIterator(
+            {k: train[k] for k in keys},
+            batch_size * shard_count,
+            seed=self.config.seed,
+            shard_index=shard_index,
+            shard_count=shard_count,
+        )
 
     def evaluate(self, run, state, split, featurizer, *, figure_examples: int = 0):
+        """The run's metrics on ``split``, the embodied prior alone scored with the same
+        protocol (``"embodied_prior"``) and per-class abs_rel of both against the renderer's
+        true labels (``"per_class"``, ``"embodied_prior_per_class"``, ``"per_class_images"``;
+        see ``ed_jax.eval.per_class``)."""
+        # Needed only when a split is scored, not when examples are rendered.
+        from ed_jax.eval.per_class import prior_and_class_scores
+        from ed_jax.eval.protocols import get_protocol
+
         arrays = self.arrays(split, featurizer)
         result, preds = evaluate_arrays(run, state, arrays)
+        protocol = get_protocol(run.config.data.eval_protocol)
+        result.update(
+            prior_and_class_scores(
+                protocol, preds, arrays["embodied_depth"], arrays["depth"], arrays["labels"]
+            )
+        )
         return result, arrays, preds

@@ -18,6 +18,11 @@ from ed_jax.text import TextEncoderSettings
 from ed_jax.train.losses import LossConfig
 from ed_jax.train.train_state import OptimizerConfig
 
+# The synthetic roads' prior settings (``data_pipelines.synthetic.prior_camera`` and
+# ``label_noise`` use the same names; the library cannot import them).
+PRIOR_CAMERAS = ("nominal", "noisy", "true")
+LABEL_NOISE_MODES = ("espnetv2", "none")
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DataConfig:
@@ -37,6 +42,14 @@ class DataConfig:
         ("with_text": labels, captions, embodied depth and depth text, what the full model
         reads; "default": image, depth and camera only, enough for Table 6 row 1; or the
         name of a custom ``KittiEigenConfig``).
+      prior_camera: synthetic roads: the camera plane their embodied depth and text assume
+        ("nominal": the paper's fixed KITTI mounting, 1.65 m and level, for every frame;
+        "noisy": the true plane with errors calibrated on real KITTI frames; "true": the
+        renderer's plane, an oracle; see ``data_pipelines.synthetic.prior_camera``).
+      label_noise: synthetic roads: the labels their embodied depth and text read
+        ("espnetv2": the renderer's labels through a noise model fitted to ESPNetv2 on KITTI,
+        objects from connected components; "none": the exact labels and instances, an
+        oracle; see ``data_pipelines.synthetic.label_noise``).
     """
 
     dataset: str = "synthetic_roads"
@@ -47,6 +60,8 @@ class DataConfig:
     cache_dir: str = ""
     eval_protocol: str = "synthetic_roads"
     tfds_config: str = "with_text"
+    prior_camera: str = "nominal"
+    label_noise: str = "espnetv2"
 
     def __post_init__(self):
         if self.dataset not in ("synthetic_roads", "kitti_eigen"):
@@ -64,6 +79,14 @@ class DataConfig:
         if not self.tfds_config:
             raise InputError(
                 f"tfds_config must name a kitti_eigen config, got {self.tfds_config!r}"
+            )
+        if self.prior_camera not in PRIOR_CAMERAS:
+            raise InputError(
+                f"prior_camera must be one of {PRIOR_CAMERAS}, got {self.prior_camera!r}"
+            )
+        if self.label_noise not in LABEL_NOISE_MODES:
+            raise InputError(
+                f"label_noise must be one of {LABEL_NOISE_MODES}, got {self.label_noise!r}"
             )
         if self.num_train < 1 or self.num_eval < 1:
             raise InputError(
