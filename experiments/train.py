@@ -12,7 +12,9 @@ directory that holds a checkpoint resumes exactly where it stopped; on a finishe
 and does nothing else (``--reevaluate`` scores it again). The run itself is
 ``ed_jax.experiment.run.run_experiment``; call it from Python to train from a notebook.
 
-Multi-host: pass ``--set distributed=true`` on every host (see ``ed_jax.train.sharding``).
+Multi-host: start one process per host with ``--set distributed=true`` and
+``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID`` in its environment
+(``docs/training.md``, "Data parallel and multi-host"); process 0 prints the table.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def main(argv=None) -> int:
         help="dotted override, e.g. --set model.latent_dim=64 (JSON values)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    parser.add_argument("--no-figures", action="store_true", help="evaluate without figures")
     parser.add_argument(
         "--reevaluate",
         action="store_true",
@@ -51,10 +54,12 @@ def main(argv=None) -> int:
         args.workdir,
         source,
         progress=not args.no_progress,
+        figures=not args.no_figures,
         reuse_finished=not args.reevaluate,
     )
     rows = [(split, out[split]["metrics"]) for split in source.eval_splits if split in out]
-    print(format_metrics_table(rows))
+    if rows:  # none on the processes 1.. of a multi-host run, which do not evaluate
+        print(format_metrics_table(rows))
     for path in out["figures"]:
         print(f"figure: {path}")
     return 0

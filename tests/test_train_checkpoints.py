@@ -1,5 +1,5 @@
 """Checkpoints: exact resume of the real tiny run after a real SIGKILL, non-finite loss keeps
-the last good one.
+the last good one, a restart loads its train steps from the persistent compilation cache.
 
 This file is also the child program of the kill test:
 ``python -m tests.test_train_checkpoints WORKDIR`` (from the repository root) trains the
@@ -8,8 +8,10 @@ This file is also the child program of the kill test:
 
 import functools
 import json
+import logging
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -180,6 +182,95 @@ def test_non_finite_loss_stops_with_message_and_keeps_last_good_checkpoint(tmp_p
     config = checkpointer.read_config()
     checkpointer.close()
     assert config == {"test": True}
+
+
+#: The restart test's run: 8 steps, checkpoints at 4 and 8; seed 1 picks the kinds
+#: image, image, text, image | text, text, image, text, so the restart from step 4 runs both.
+RESTART_OVERRIDES = {"total_steps": 8, "checkpoint_every": 4, "seed": 1}
+
+
+def _train_step_programs(records) -> dict:
+    """How often jax found the train steps (module ``jit_step``, both kinds) in its persistent
+    compilation cache and how often it compiled them, from its debug log."""
+    messages = [r.getMessage() for r in records]
+    return {
+        "hits": sum("cache hit for 'jit_step'" in m for m in messages),
+        "misses": sum("CACHE MISS for 'jit_step'" in m for m in messages),
+    }
+
+
+@pytest.mark.slow
+def test_restart_loads_each_train_step_from_the_compilation_cache(tmp_path, monkeypatch, caplog):
+    from ed_jax.train.step_choice import StepChooser
+
+    monkeypatch.setenv("ED_JAX_CACHE", str(tmp_path / "cache"))  # a fresh cache
+    monkeypatch.delenv("ED_JAX_COMPILATION_CACHE", raising=False)
+    caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
+    config = get_config("tiny", RESTART_OVERRIDES)
+    chooser = StepChooser(config.seed, config.effective_p_text)
+    kinds = [chooser.choose() for _ in range(config.total_steps)]
+    workdir = tmp_path / "run"
+
+    def train():
+        caplog.clear()
+        out = run_experiment(
+            config,
+            workdir,
+            open_source(config),
+            eval_splits=(),
+            figures=False,
+            progress=False,
+            reuse_finished=False,
+            log=lambda _: None,
+        )
+        return out["train"], _train_step_programs(caplog.records)
+
+    summary, first = train()
+    assert summary["resumed_from"] is None
+    # One compilation per step kind, however often each kind runs.
+    assert first == {"hits": 0, "misses": len(set(kinds))}
+    # The process stopped after the checkpoint of step 4: the restart (in this process, with
+    # new jitted functions, as a new process would have) loads each kind once.
+    shutil.rmtree(workdir / "checkpoints" / "8")
+    summary, restart = train()
+    assert summary["resumed_from"] == 4 and summary["steps_run"] == 4
+    assert set(kinds[4:]) == {"text", "image"} and len(kinds[4:]) > 2
+    assert restart == {"hits": 2, "misses": 0}
+
+
+def test_compilation_cache_can_be_turned_off(tmp_path, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+    from jax.experimental.compilation_cache import compilation_cache
+
+    from ed_jax.experiment.run import enable_compilation_cache
+
+    names = (
+        "jax_enable_compilation_cache",
+        "jax_compilation_cache_dir",
+        "jax_persistent_cache_min_compile_time_secs",
+    )
+    before = {name: getattr(jax.config, name) for name in names}
+
+    def entries_written(folder, setting) -> int:
+        if setting is None:
+            monkeypatch.delenv("ED_JAX_COMPILATION_CACHE", raising=False)
+        else:
+            monkeypatch.setenv("ED_JAX_COMPILATION_CACHE", setting)
+        enable_compilation_cache(folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # store anything
+        jax.jit(lambda x: jnp.sin(x) * len(str(folder)))(jnp.ones(3)).block_until_ready()
+        return len(list(folder.glob("*"))) if folder.exists() else 0
+
+    try:
+        assert entries_written(tmp_path / "on", None) >= 1
+        assert entries_written(tmp_path / "off", "0") == 0
+        assert not jax.config.jax_enable_compilation_cache
+        assert entries_written(tmp_path / "on_again", "1") >= 1
+    finally:
+        for name, value in before.items():
+            jax.config.update(name, value)
+        compilation_cache.reset_cache()
 
 
 if __name__ == "__main__":

@@ -9,13 +9,16 @@ Rerunning on a directory that holds a checkpoint resumes exactly where it stoppe
 finished run (trained to ``total_steps`` and evaluated on data of the same version) it
 reuses ``final_metrics.json`` and does nothing else (``reuse_finished=False`` scores again).
 
-Multi-host: ``config.distributed=True`` on every host (see ``ed_jax.train.sharding``).
+Multi-host: ``config.distributed=True`` on every host (see ``ed_jax.train.sharding``); all
+processes train together and write one checkpoint; process 0 alone evaluates and writes
+``metrics.jsonl``, ``final_metrics.json`` and the figures (the others return without scores).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import os
 import pathlib
 import time
 
@@ -31,19 +34,41 @@ from ed_jax.eval.inference import Predictor, has_text
 from ed_jax.eval.metrics import METRIC_NAMES
 from ed_jax.experiment.config import ExperimentConfig, config_from_dict, to_dict
 from ed_jax.experiment.data_source import DataSource
-from ed_jax.text.featurizer import make_featurizer
+from ed_jax.text.featurizer import check_text_weights, make_featurizer
 from ed_jax.train import schedules, sharding, steps, train_state
 from ed_jax.train.checkpoints import Checkpointer
 from ed_jax.train.loop import train_loop
 from ed_jax.train.model_init import init_model
 from ed_jax.train.step_choice import StepChooser
 
+#: Environment variable that turns the persistent compilation cache off ("0").
+COMPILATION_CACHE_ENV = "ED_JAX_COMPILATION_CACHE"
+
 
 def enable_compilation_cache(cache_dir: pathlib.Path | None = None) -> None:
-    """Persistent XLA cache so reruns (resume, evaluate, sweeps) skip recompiling."""
-    path = cache_dir or default_cache_dir() / "xla"
-    jax.config.update("jax_compilation_cache_dir", str(path))
+    """Persistent XLA cache so reruns (resume, evaluate, sweeps) skip recompiling.
+
+    Programs that took at least 1 s to compile are stored under ``cache_dir`` (default
+    ``default_cache_dir() / "xla"``) and loaded instead of compiled by any later process.
+    ``ED_JAX_COMPILATION_CACHE=0`` turns the cache off (every process compiles afresh).
+    """
+    from jax.experimental.compilation_cache import compilation_cache
+
+    if os.environ.get(COMPILATION_CACHE_ENV, "1").strip() == "0":
+        jax.config.update("jax_enable_compilation_cache", False)
+        compilation_cache.reset_cache()  # jax decides once per process whether to use it
+        return
+    path = str(cache_dir or default_cache_dir() / "xla")
+    changed = (
+        jax.config.jax_compilation_cache_dir != path or not jax.config.jax_enable_compilation_cache
+    )
+    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if changed:
+        # jax opens its cache at the first compilation and keeps it: a later directory
+        # (another run's, a test's) takes effect only once the open one is let go.
+        compilation_cache.reset_cache()
 
 
 class Run:
@@ -52,6 +77,11 @@ class Run:
     def __init__(self, config: ExperimentConfig):
         self.config = config
         n_devices = config.num_devices or jax.device_count()
+        if jax.process_count() > 1 and n_devices != jax.device_count():
+            raise InputError(
+                f"num_devices must be 0 (all {jax.device_count()} devices of the "
+                f"{jax.process_count()} processes) in a multi-host run, got {config.num_devices}"
+            )
         if config.batch_size % n_devices:
             raise InputError(
                 f"batch_size {config.batch_size} must be divisible by the {n_devices} devices"
@@ -240,6 +270,7 @@ def run_experiment(
     eval_splits = source.eval_splits if eval_splits is None else tuple(eval_splits)
     # Every data problem (split names, a missing field, an unbuilt data set) is found before
     # the text encoder is built and anything is written.
+    check_text_weights(config)  # a pre-trained text encoder left random is refused
     source.check(("train", *eval_splits))
     workdir = output_directory(workdir, what="workdir")
     config_dict = to_dict(config)
@@ -277,6 +308,8 @@ def run_experiment(
         log=log,
     )
     run = Run(config)
+    # Before the first collective (orbax's, when it opens the checkpoint folder).
+    sharding.wait_for_all_processes("ed_jax:train_start")
     checkpointer = run.checkpointer(workdir)
     try:
         state, summary = train_loop(
@@ -294,6 +327,12 @@ def run_experiment(
         )
     finally:
         checkpointer.close()
+    # Multi-host: the state is replicated over every process's devices; process 0 scores its
+    # copy alone and writes the results, the others are done.
+    state = sharding.local_replica(state)
+    primary = jax.process_index() == 0
+    if not primary:
+        eval_splits = ()
     out = {"config": config_dict, "data_version": data, "train": summary, "figures": []}
     for split in eval_splits:
         result, arrays, preds = source.evaluate(
@@ -319,9 +358,10 @@ def run_experiment(
             )
             out["figures"].append(str(path))
     out["seconds"] = time.perf_counter() - began
-    # Written whole or not at all: a kill here must not leave a truncated file behind.
-    with atomic_file(workdir / "final_metrics.json") as file:
-        file.write((json.dumps(out, indent=2) + "\n").encode())
+    if primary:
+        # Written whole or not at all: a kill here must not leave a truncated file behind.
+        with atomic_file(workdir / "final_metrics.json") as file:
+            file.write((json.dumps(out, indent=2) + "\n").encode())
     return out
 
 

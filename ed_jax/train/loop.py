@@ -10,6 +10,10 @@ exactly where the earlier run stopped (even one killed with SIGKILL).
 Every step's loss is checked on the host; a non-finite loss raises
 :class:`NonFiniteLossError` before anything else is written, so the newest
 checkpoint is always the last good one.
+
+Multi-host: every process runs the loop (the same steps, chooser and checkpoints; orbax
+writes one checkpoint together); only process 0 writes ``metrics.jsonl``, TensorBoard
+files and the progress bar.
 """
 
 from __future__ import annotations
@@ -44,8 +48,15 @@ class MetricsLog:
     trajectory.
     """
 
-    def __init__(self, workdir, *, resume_step: int | None, tensorboard: bool = True):
+    def __init__(
+        self, workdir, *, resume_step: int | None, tensorboard: bool = True, enabled: bool = True
+    ):
         self.path = pathlib.Path(workdir) / "metrics.jsonl"
+        # Off on all processes but one of a multi-host run, which would write every row twice.
+        self.enabled = enabled
+        if not enabled:
+            self._writer = None
+            return
         if self.path.exists():
             keep = []
             for line in self.path.read_text().splitlines():
@@ -67,6 +78,8 @@ class MetricsLog:
             self._writer = SummaryWriter(str(pathlib.Path(workdir) / "tensorboard"))
 
     def write(self, step: int, scalars: dict, prefix: str = "train") -> None:
+        if not self.enabled:
+            return
         row = {"step": int(step), **{f"{prefix}/{k}": float(v) for k, v in scalars.items()}}
         with self.path.open("a") as f:
             f.write(json.dumps(row) + "\n")
@@ -120,6 +133,10 @@ def train_loop(
     """
     if total_steps < 0:
         raise InputError(f"total_steps must be >= 0, got {total_steps}")
+    if mesh is not None:
+        # Replicated first, so a checkpoint is restored straight onto every device (of every
+        # process) in the layout the steps were compiled for.
+        state = sharding_lib.replicate(state, mesh)
     resumed_from = checkpointer.latest_step()
     if resumed_from is not None:
         restored = checkpointer.restore(state)
@@ -127,11 +144,16 @@ def train_loop(
         batches.set_state(restored.data_state)
         chooser.set_state(restored.host_state)
     start = int(jax.device_get(state.step))
-    if mesh is not None:
-        state = sharding_lib.replicate(state, mesh)
-    log = MetricsLog(workdir, resume_step=resumed_from, tensorboard=tensorboard)
+    primary = jax.process_index() == 0
+    log = MetricsLog(
+        workdir, resume_step=resumed_from, tensorboard=tensorboard and primary, enabled=primary
+    )
     bar = tqdm.tqdm(
-        total=total_steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True
+        total=total_steps,
+        initial=start,
+        disable=not progress or not primary,
+        unit="step",
+        dynamic_ncols=True,
     )
     began = time.perf_counter()
     recent: dict[str, list[float]] = {}
