@@ -26,6 +26,29 @@ image is resized to the model's input size, K with it, the embodied depth and te
 computed there as in training, and the prediction is resized to the LiDAR ground truth. The
 JSON records the protocol, the input conventions, per-camera and pooled metrics, per-frame
 metrics and the frame count.
+
+Synthetic and KITTI Eigen results also hold ``"embodied_prior"`` ({metric: value}: the
+embodied depth the model reads, scored with the same protocol, crop and depth range; KITTI
+only for models with ESD), and the synthetic ones per-class abs_rel against the renderer's
+true labels (``ed_jax.eval.per_class``): ``"per_class"`` and ``"embodied_prior_per_class"``
+({road, sidewalk, building, vegetation, pole, person, car, truck: abs_rel}, null for a class
+absent from the split) and ``"per_class_images"`` (images holding each class). Synthetic
+results also hold ``"uncertainty"`` (AUSE and AURG of the latent-sample std for abs_rel and
+rmse; ``ed_jax.eval.sparsification``, docs/uncertainty.md) and, for models with text,
+``"text_branch"`` (the metrics of the depth decoded from the text's posterior mean alone).
+
+Real KITTI frames with LiDAR (raw and object layouts under ROOT, as ``embodied_eval`` finds
+them)::
+
+    python -m experiments.evaluate --workdir DIR --dataset kitti_frames --kitti-root ROOT \\
+        [--labels-root DIR | --segmenter espnetv2|onnx:PATH] [--camera-height 1.65] \\
+        --out m.json
+
+Any trained run, inputs built as ``ed_jax.predict.DepthEstimator`` builds them (the frame's
+calibration with the nominal plane), scored against the projected LiDAR with the Eigen
+protocol (Garg crop, 1e-3–80 m; ``data_pipelines.kitti.run_frames_evaluation``). The JSON has
+``"model"`` and ``"embodied_prior"`` ({metric: per-image mean}) and ``"frames"`` (each frame's
+id and both metric dicts).
 """
 
 from __future__ import annotations
@@ -39,13 +62,14 @@ from data_pipelines.ddad.run_evaluation import (
     DDAD_DEFAULT_SPLIT,
     evaluate_ddad_workdir,
 )
+from data_pipelines.kitti.run_frames_evaluation import evaluate_frames_workdir
 from data_pipelines.kitti.source import KITTI_SPLITS
 from data_pipelines.sources import open_source
 from ed_jax import cli
 from ed_jax.errors import InputError
 from ed_jax.experiment.trained import evaluate_workdir, read_run_config
 
-DATASETS = ("synthetic", "kitti_eigen", "ddad")
+DATASETS = ("synthetic", "kitti_eigen", "ddad", "kitti_frames")
 #: ``data.dataset`` of a run → its name for ``--dataset``.
 TRAINED_DATASETS = {"synthetic_roads": "synthetic", "kitti_eigen": "kitti_eigen"}
 #: Splits of the built-in synthetic roads that ``--split`` accepts (default: test).
@@ -57,10 +81,10 @@ _DDAD_ONLY = (
     "cameras",
     "scenes",
     "masks",
-    "segmenter",
     "batch_size",
     "save_predictions",
 )
+_FRAMES_ONLY = ("kitti_root", "labels_root", "camera_height")
 
 
 def main(argv=None) -> int:
@@ -87,24 +111,60 @@ def main(argv=None) -> int:
     ddad.add_argument(
         "--segmenter",
         default=None,
-        help="espnetv2 (bundled; default when needed), onnx:PATH, files:DIR",
+        help="espnetv2 (bundled; default when needed), onnx:PATH, files:DIR (ddad); "
+        "espnetv2 or onnx:PATH with --dataset kitti_frames",
     )
     # Checked by evaluate_ddad_workdir (one line naming the value).
     ddad.add_argument("--batch-size", type=int, default=None, help=f"default {DDAD_BATCH_SIZE}")
     ddad.add_argument("--save-predictions", default=None, help="folder for <key>.npy depths")
+    frames = parser.add_argument_group("KITTI frames with LiDAR (--dataset kitti_frames)")
+    frames.add_argument("--kitti-root", default=None, help="raw and/or object layout folder")
+    frames.add_argument("--labels-root", default=None, help="label maps (instead of --segmenter)")
+    frames.add_argument(
+        "--camera-height", type=float, default=None, help="nominal plane, metres (default 1.65)"
+    )
     args = parser.parse_args(argv)
 
     out = pathlib.Path(args.out)
     dataset = args.dataset
-    if dataset != "ddad":
-        given = [
-            f"--{name.replace('_', '-')}" for name in _DDAD_ONLY if getattr(args, name) is not None
-        ]
-        if given:
+    for only, owner in ((_DDAD_ONLY, "ddad"), (_FRAMES_ONLY, "kitti_frames")):
+        given = [f"--{n.replace('_', '-')}" for n in only if getattr(args, n) is not None]
+        if dataset != owner and given:
             raise InputError(
-                f"{', '.join(given)} only apply to --dataset ddad, got them with "
+                f"{', '.join(given)} only apply to --dataset {owner}, got them with "
                 f"--dataset {dataset or 'synthetic'}"
             )
+    if dataset not in ("ddad", "kitti_frames") and args.segmenter is not None:
+        raise InputError(
+            f"--segmenter only applies to --dataset ddad or kitti_frames, got it with "
+            f"--dataset {dataset or 'synthetic'}"
+        )
+    if dataset == "kitti_frames":
+        if args.kitti_root is None:
+            raise InputError("--kitti-root is required with --dataset kitti_frames, got none")
+        if args.split is not None:
+            raise InputError(
+                f"--split does not apply to --dataset kitti_frames, got {args.split!r}"
+            )
+        result = evaluate_frames_workdir(
+            args.workdir,
+            args.kitti_root,
+            labels_root=args.labels_root,
+            segmenter=args.segmenter,
+            camera_height=1.65 if args.camera_height is None else args.camera_height,
+        )
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        for name in ("model", "embodied_prior"):
+            metrics = result[name]
+            print(
+                f"kitti_frames {name} (step {result['step']}, {result['num_frames']} frames): "
+                f"abs_rel {metrics['abs_rel']:.4f} rmse {metrics['rmse']:.3f} "
+                f"d1 {metrics['d1']:.4f}"
+            )
+        print(f"-> {out}")
+        return 0
+    if dataset != "ddad":
         # The run's own data set: its config says which one (and where KITTI was built).
         config = read_run_config(args.workdir)
         source = open_source(config)
@@ -156,6 +216,25 @@ def main(argv=None) -> int:
             f"{result['protocol']['name']}): abs_rel {metrics['abs_rel']:.4f} rmse "
             f"{metrics['rmse']:.3f} d1 {metrics['d1']:.4f} -> {out}"
         )
+        if "embodied_prior" in result:
+            prior = result["embodied_prior"]
+            print(
+                f"{split} embodied prior alone: abs_rel {prior['abs_rel']:.4f} rmse "
+                f"{prior['rmse']:.3f} d1 {prior['d1']:.4f}"
+            )
+        if "text_branch" in result:
+            text = result["text_branch"]
+            print(
+                f"{split} text branch alone (z = mu): abs_rel {text['abs_rel']:.4f} rmse "
+                f"{text['rmse']:.3f} d1 {text['d1']:.4f}"
+            )
+        if "uncertainty" in result:
+            u = result["uncertainty"]
+            print(
+                f"{split} uncertainty (latent-sample std): AUSE abs_rel "
+                f"{u['abs_rel']['ause']:.4f} rmse {u['rmse']['ause']:.3f}; AURG abs_rel "
+                f"{u['abs_rel']['aurg']:+.4f} rmse {u['rmse']['aurg']:+.3f}"
+            )
         return 0
     rows = [*result["per_camera"].items(), ("pooled", result["pooled"])]
     for name, metrics in rows:

@@ -249,3 +249,28 @@ def test_the_runners_train_real_tiny_rows(tmp_path, monkeypatch):
     for r in rows:
         stored = json.loads((tmp_path / "sweep" / r["workdir"] / "final_metrics.json").read_text())
         assert r["abs_rel"] == stored["test"]["metrics"]["abs_rel"]
+
+
+def test_the_paper_preset_without_text_weights_refuses_to_train_text_rows(tmp_path):
+    """Rows 4/5 of ``paper`` never train on a silently random RN50; ``text.weights=random`` is
+    the explicit way; rows 1-3 and the tiny-encoder presets need no weights."""
+    from ed_jax.experiment.run import run_experiment
+    from ed_jax.text.featurizer import check_text_weights
+
+    row5 = configs.get_config("paper")
+    assert row5.model.use_td and row5.model.use_dd and row5.text.weights is None
+    workdir = tmp_path / "run"
+    with pytest.raises(ValueError, match="text.weights is not set: the 'rn50'") as error:
+        run_experiment(row5, workdir, source=None, eval_splits=("test",), progress=False)
+    assert "text.weights=random" in str(error.value) and "text.weights=PATH" in str(error.value)
+    assert not workdir.exists()  # refused before anything is written
+    for row in ({"model.use_dd": False}, {"model.use_td": False}):  # rows 4 and 5 alike
+        with pytest.raises(ValueError, match="text.weights is not set"):
+            check_text_weights(configs.get_config("paper", row))
+    check_text_weights(configs.get_config("paper", {"text.weights": "random"}))
+    check_text_weights(configs.get_config("paper", {"model.use_td": False, "model.use_dd": False}))
+    check_text_weights(configs.get_config("small"))
+    check_text_weights(configs.get_config("tiny"))
+    # A config.json written before the rule (weights null) still reads back unchanged.
+    data = json.loads(json.dumps(configs.to_dict(row5)))
+    assert data["text"]["weights"] is None and configs.config_from_dict(data) == row5

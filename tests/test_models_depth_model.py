@@ -169,6 +169,23 @@ def test_parameter_counts_of_presets():
     assert count_parameters(vae) == 2 * per_mlp
 
 
+def test_text_branch_without_a_key_decodes_the_posterior_mean(tiny):
+    config, model = tiny
+    _, _, text = _inputs(config, size=(48, 96))
+    mean_depth, aux = run(model, lambda m, t: m.text_branch(t, None), text)
+    h, w = config.image_size
+    assert np.all(np.asarray(aux["eps"]) == 0.0)
+    np.testing.assert_array_equal(
+        aux["z"],
+        np.broadcast_to(
+            np.asarray(aux["mu"])[:, None, None], (2, h // 16, w // 16, config.latent_dim)
+        ),
+    )
+    sampled, _ = run(model, lambda m, t: m.text_branch(t, jax.random.key(3)), text)
+    assert mean_depth.shape == sampled.shape == (2, h, w)
+    assert np.abs(np.asarray(mean_depth) - np.asarray(sampled)).max() > 0.0
+
+
 def test_text_branch_gradients_reach_only_text_vae_and_decoder(tiny):
     config, model = tiny
     _, _, text = _inputs(config)

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pathlib
 
+import jax
+import numpy as np
+
 from ed_jax.errors import InputError, read_json_file
+from ed_jax.eval.inference import has_text
+from ed_jax.eval.protocols import evaluate_batch, get_protocol
+from ed_jax.eval.sparsification import protocol_sparsification
 from ed_jax.experiment.config import ExperimentConfig, config_from_dict
 from ed_jax.experiment.data_source import DataSource
 from ed_jax.experiment.run import Run, enable_compilation_cache
@@ -49,12 +55,49 @@ def evaluate_workdir(workdir, source: DataSource, split: str = "test") -> dict:
 
     Returns:
       The source's result (protocol, num_images, metrics, ...) plus "split", "step" and
-      "workdir".
+      "workdir"; where the split's ground truth is at the model's size (the synthetic roads),
+      also :func:`uncertainty_and_text_scores`.
     """
     source.check((split,))
     run, state, config = load_trained(workdir)
-    result, _, _ = source.evaluate(run, state, split, make_featurizer(config), figure_examples=0)
+    result, arrays, preds = source.evaluate(
+        run, state, split, make_featurizer(config), figure_examples=0
+    )
+    if np.shape(arrays.get("depth")) == np.shape(preds):  # ground truth at the model's size
+        result.update(uncertainty_and_text_scores(run, state, arrays, preds))
     result["split"] = split
     result["step"] = int(state.step)
     result["workdir"] = str(workdir)
     return result
+
+
+def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray) -> dict:
+    """How good the uncertainty map is, and what the text alone says, on one split.
+
+    Args:
+      run, state: the trained run.
+      arrays: the split's model inputs and ``depth`` ground truth [N, H, W] at the model's size.
+      preds: [N, H, W] the image branch's depth (metres).
+
+    Returns:
+      ``"uncertainty"``: AUSE and AURG of the latent-sample std (``config.uncertainty_samples``
+      samples, key ``seed + 1`` as in the figures) for abs_rel and rmse
+      (``ed_jax.eval.sparsification``); and, for models with a text VAE, ``"text_branch"``:
+      the metrics of the depth decoded from the text's posterior mean alone (z = mu).
+    """
+    config = run.config
+    protocol = get_protocol(config.data.eval_protocol)
+    predictor = run.predictor(min(8, len(arrays["image"])))
+    key = jax.random.key(config.seed + 1)
+    _, std = predictor.uncertainty(state, arrays, key, config.uncertainty_samples)
+    out = {
+        "uncertainty": protocol_sparsification(
+            protocol, preds, std, arrays["depth"], with_curves=False
+        )
+    }
+    if has_text(state):
+        text_depth = predictor.text_mean_depth(
+            state, arrays["text_feature"], arrays.get("embodied_depth")
+        )
+        out["text_branch"] = evaluate_batch(protocol, text_depth, arrays["depth"]).result()
+    return out

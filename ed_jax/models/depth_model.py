@@ -217,7 +217,8 @@ class DepthModel(nnx.Module):
 
         Args:
             text_feature: [B, F] CLIP text features.
-            key: PRNG key for eps.
+            key: PRNG key for eps; None decodes the posterior mean z = mu (eps = 0): what the
+                sentences alone say, with no sampling noise.
             embodied_depth: [B, H, W] metres at ``config.image_size`` (0 = invalid); required
                 with ``text_branch_prior`` (the decoder then starts from it, as on the image
                 branch), ignored otherwise.
@@ -237,7 +238,8 @@ class DepthModel(nnx.Module):
             prior = jnp.asarray(embodied_depth, jnp.float32)
         mu, sigma, log_var = self.encode_text(text_feature)
         h, w = self.config.latent_grid
-        eps = jax.random.normal(key, (mu.shape[0], h, w, self.config.latent_dim), mu.dtype)
+        shape = (mu.shape[0], h, w, self.config.latent_dim)
+        eps = jnp.zeros(shape, mu.dtype) if key is None else jax.random.normal(key, shape, mu.dtype)
         z = reparameterize(mu, sigma, eps)
         depth, decoder_aux = self.decoder(z, None, prior)
         aux = {"mu": mu, "sigma": sigma, "log_var": log_var, "eps": eps, "z": z, **decoder_aux}
