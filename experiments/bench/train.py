@@ -1,5 +1,10 @@
 """Train-step benchmark: ``python -m experiments.bench.train [--config small] [--batch-size 8]``.
 
+``--peer torch`` also times the same two steps in PyTorch eager
+(``experiments/bench/torch_peer.py``, the ``parity`` extra: ``pip install torch==2.13.0``) on
+the same batch and parameters, and adds ``peer`` (its step ms) and
+``step_ms_ratio_torch_over_jax`` (> 1: the JAX step is faster) to the JSON.
+
 Prints JSON: compile seconds of each step, step ms (median of repeated runs after
 warm-up), images/s, FLOPs per step from XLA's cost analysis, achieved GFLOP/s,
 the machine's measured f32 matmul peak (2048² matmul under jit) and the achieved
@@ -44,6 +49,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ed_jax import cli
+from ed_jax.errors import InputError
+
+#: The bench's learning-rate schedule (``schedules.polynomial_lr`` arguments).
+_LR_SCHEDULE = dict(init_lr=1e-3, end_lr=1e-4, total_steps=1000)
 
 
 def matmul_peak_gflops(n: int = 2048, repeats: int = 10) -> float:
@@ -239,6 +248,7 @@ def bench(
     *,
     profile: bool = True,
     breakdown: bool = False,
+    peer=None,
 ):
     from ed_jax.models import model_config
     from ed_jax.train import schedules, steps, train_state
@@ -250,8 +260,13 @@ def bench(
     model = init_model(config, 0)
     optimizer = train_state.make_optimizer(train_state.OptimizerConfig())
     graphdef, state = train_state.create_train_state(model, optimizer, jax.random.key(0))
-    lr = functools.partial(schedules.polynomial_lr, init_lr=1e-3, end_lr=1e-4, total_steps=1000)
+    lr = functools.partial(schedules.polynomial_lr, **_LR_SCHEDULE)
     fns = steps.make_train_steps(graphdef, optimizer, loss_config=LossConfig(), learning_rate=lr)
+    peer_params = None
+    if peer is not None:
+        peer.TorchDepthModel(config)  # InputError now, not after the JAX timing, if unported
+        # Host copy, taken before the donating steps consume the state's buffers.
+        peer_params = peer.flat_jax_params(state.params)
     rng = np.random.default_rng(0)
     batch = {
         "image": rng.integers(0, 255, (batch_size, h, w, 3), dtype=np.uint8),
@@ -259,6 +274,7 @@ def bench(
         "embodied_depth": rng.uniform(2, 60, (batch_size, h, w)).astype(np.float32),
         "text_feature": rng.normal(size=(batch_size, config.text_feature_dim)).astype(np.float32),
     }
+    host_batch = batch
     batch = jax.device_put(batch)
     out = {}
     kinds = ["text", "image"] if config.uses_text else ["image"]
@@ -304,7 +320,45 @@ def bench(
     if breakdown and config.uses_text and config.use_esd and config.use_eff:
         # A fresh model: the steps donated the arrays the first one shared with the state.
         out["modules"] = module_breakdown(config, init_model(config, 0), batch)
+    if peer is not None:
+        out["peer"] = peer.benchmark(
+            config,
+            peer_params,
+            host_batch,
+            kinds=tuple(kinds),
+            repeats=repeats,
+            optimizer_config=train_state.OptimizerConfig(),
+            loss_config=LossConfig(),
+            learning_rate=_python_lr,
+            threads=os.cpu_count() or 1,
+        )
     return out
+
+
+def _python_lr(step: int) -> float:
+    """``schedules.polynomial_lr`` with ``_LR_SCHEDULE`` in plain Python (no JAX dispatch in
+    the peer's timed step)."""
+    frac = min(max(step / _LR_SCHEDULE["total_steps"], 0.0), 1.0)
+    init, end = _LR_SCHEDULE["init_lr"], _LR_SCHEDULE["end_lr"]
+    return (init - end) * (1.0 - frac) ** 0.9 + end
+
+
+def load_peer(name: str | None):
+    """The peer module for ``--peer`` (None for no peer); InputError when torch is missing."""
+    if name is None:
+        return None
+    if name != "torch":
+        raise InputError(f"--peer must be 'torch', got {name!r}")
+    try:
+        from experiments.bench import torch_peer
+    except ModuleNotFoundError as error:
+        if error.name != "torch":
+            raise
+        raise InputError(
+            "--peer torch needs PyTorch: install the `parity` extra "
+            "(pip install torch==2.13.0, or pip install -e '.[parity]')"
+        ) from None
+    return torch_peer
 
 
 def main(argv=None) -> int:
@@ -321,7 +375,13 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--breakdown", action="store_true", help="also time each sub-network (slow to compile)"
     )
+    parser.add_argument(
+        "--peer",
+        default=None,
+        help="also time the PyTorch eager peer of both steps ('torch'; needs torch==2.13.0)",
+    )
     args = parser.parse_args(argv)
+    peer = load_peer(args.peer)  # before any timing: a missing torch fails at once
     from ed_jax.train.model_init import FAST_COMPILE_OPTIONS
 
     options = FAST_COMPILE_OPTIONS if args.fast_compile else None
@@ -351,8 +411,16 @@ def main(argv=None) -> int:
             options,
             profile=not args.no_profile,
             breakdown=args.breakdown,
+            peer=peer,
         ),
     }
+    peer_result = result["steps"].pop("peer", None)
+    if peer_result is not None:
+        result["peer"] = {"name": args.peer, **peer_result}
+        result["step_ms_ratio_torch_over_jax"] = {
+            kind: round(row["step_ms_median"] / result["steps"][kind]["step_ms_median"], 3)
+            for kind, row in peer_result["steps"].items()
+        }
     for step in result["steps"].values():
         if step.get("achieved_gflops") is not None:
             step["fraction_of_peak"] = round(step["achieved_gflops"] / peak, 4)
