@@ -157,6 +157,8 @@ def main(argv=None) -> int:
         out.write_text(json.dumps(result, indent=2) + "\n")
         for name in ("model", "embodied_prior"):
             metrics = result[name]
+            if metrics is None:  # a model without embodied depth has no prior
+                continue
             print(
                 f"kitti_frames {name} (step {result['step']}, {result['num_frames']} frames): "
                 f"abs_rel {metrics['abs_rel']:.4f} rmse {metrics['rmse']:.3f} "

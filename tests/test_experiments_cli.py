@@ -50,6 +50,8 @@ def test_mean_and_std_over_seeds_use_the_sample_std():
     one_mean, one_std = mean_and_std([{"abs_rel": 0.123456789}])
     assert one_mean == {"abs_rel": 0.123456789} and one_std == {"abs_rel": 0.0}
     assert format_mean_std(0.2, 0.0) == "0.2000"
+    # A value no seed changes (the embodied prior) has no spread, not a rounding residue.
+    assert mean_and_std([{"d2": 0.7708123}] * 3)[1] == {"d2": 0.0}
     assert format_mean_std(0.2, 0.01414) == "0.2000 ± 0.0141"
 
 

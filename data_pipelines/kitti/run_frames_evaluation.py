@@ -76,8 +76,9 @@ def evaluate_frames_workdir(
     Returns:
       {"dataset": "kitti_frames", "kitti_root", "workdir", "step", "protocol", "input",
       "num_frames", "model": {metric: per-image mean}, "embodied_prior": {metric: per-image
-      mean}, "uncertainty" (AUSE / AURG of the latent-sample std for abs_rel and rmse,
-      ``ed_jax.eval.sparsification``: per frame, then averaged), "frames": [{"id", "group",
+      mean} (null for a model without embodied depth), "uncertainty" (AUSE / AURG of the
+      latent-sample std for abs_rel and rmse, ``ed_jax.eval.sparsification``: per frame,
+      then averaged), "frames": [{"id", "group",
       "ground_truth", "model", "embodied_prior"}], "skipped": [{"id", "reason"}]} (frames
       with no valid LiDAR pixel in the crop are skipped).
 
@@ -95,6 +96,8 @@ def evaluate_frames_workdir(
     estimator = DepthEstimator.from_checkpoint(workdir, log=log)
     protocol = FRAMES_PROTOCOL
     model_avg, prior_avg = MetricAverager(), MetricAverager()
+    # A model without ESD (Table 6 row 1) reads no embodied depth: it has no prior to beat.
+    has_prior = estimator.config.model.use_esd
     records, skipped = [], []
     uncertainty_inputs = ([], [], [])  # depth, std, gt per scored frame
     for frame in frames:
@@ -109,9 +112,10 @@ def evaluate_frames_workdir(
         # builds a KittiCalibration's camera.
         out = estimator.predict(rgb, frame.calibration, labels=labels, camera_height=camera_height)
         model = evaluate_image(protocol, out.depth, gt)
-        prior = evaluate_image(protocol, out.embodied_depth, gt)
+        prior = evaluate_image(protocol, out.embodied_depth, gt) if has_prior else None
         model_avg.add(model)
-        prior_avg.add(prior)
+        if has_prior:
+            prior_avg.add(prior)
         for store, array in zip(uncertainty_inputs, (out.depth, out.std, gt), strict=True):
             store.append(array)
         records.append(
@@ -125,8 +129,8 @@ def evaluate_frames_workdir(
         )
         if log is not None:
             log(
-                f"{frame.frame_id}: abs_rel model {model['abs_rel']:.4f} prior "
-                f"{prior['abs_rel']:.4f}"
+                f"{frame.frame_id}: abs_rel model {model['abs_rel']:.4f}"
+                + (f" prior {prior['abs_rel']:.4f}" if has_prior else "")
             )
     if not records:
         raise InputError(f"no KITTI frame under {str(kitti_root)!r} has LiDAR inside the crop")
@@ -148,7 +152,7 @@ def evaluate_frames_workdir(
         },
         "num_frames": len(records),
         "model": model_avg.result(),
-        "embodied_prior": prior_avg.result(),
+        "embodied_prior": prior_avg.result() if has_prior else None,
         "uncertainty": protocol_sparsification(protocol, *uncertainty_inputs, with_curves=False),
         "frames": records,
         "skipped": skipped,

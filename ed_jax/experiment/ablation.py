@@ -92,7 +92,10 @@ def mean_and_std(values: list[dict]) -> tuple[dict, dict]:
             continue
         # One value is kept as is, so a one-seed table holds the run's own numbers exactly.
         mean[name] = float(column[0]) if len(column) == 1 else float(np.mean(column))
-        std[name] = float(np.std(column, ddof=1)) if len(column) > 1 else 0.0
+        # Equal values (the embodied prior, which no seed changes) have std exactly 0, not
+        # the ~1e-17 that rounding of their mean leaves.
+        same = all(x == column[0] for x in column)
+        std[name] = 0.0 if same else float(np.std(column, ddof=1))
     return mean, std
 
 
