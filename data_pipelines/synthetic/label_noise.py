@@ -32,10 +32,7 @@ import cv2
 import numpy as np
 
 from ed_jax.errors import InputError
-
-#: Settings of ``data.label_noise``: the fitted ESPNetv2 model, or the renderer's exact labels
-#: and instances (the oracle of earlier versions, kept for comparison).
-LABEL_NOISE_MODES = ("espnetv2", "none")
+from ed_jax.experiment.config import LABEL_NOISE_MODES  # noqa: F401 (re-exported: defined once there)
 
 #: Cityscapes label ids that the segmenter predicts and Cityscapes scores (its 19 train
 #: classes); ground-truth pixels of other ids (void, ground, parking ...) are not scored.

@@ -41,10 +41,8 @@ import math
 import numpy as np
 
 from ed_jax.errors import InputError
+from ed_jax.experiment.config import PRIOR_CAMERAS  # the setting's values, defined once there
 from ed_jax.geometry.ground_plane import plane_from_height_pitch_roll, plane_to_height_pitch_roll
-
-#: Settings of ``data.prior_camera``; the first is the default.
-PRIOR_CAMERAS = ("nominal", "noisy", "true")
 
 #: The paper's fixed KITTI mounting: metres above the road, level camera.
 NOMINAL_HEIGHT = 1.65

@@ -18,8 +18,8 @@ from ed_jax.text import TextEncoderSettings
 from ed_jax.train.losses import LossConfig
 from ed_jax.train.train_state import OptimizerConfig
 
-# The synthetic roads' prior settings (``data_pipelines.synthetic.prior_camera`` and
-# ``label_noise`` use the same names; the library cannot import them).
+#: The synthetic roads' prior settings, defined here once: ``data_pipelines.synthetic``'s
+#: ``prior_camera`` and ``label_noise`` import them (the library cannot import those).
 PRIOR_CAMERAS = ("nominal", "noisy", "true")
 LABEL_NOISE_MODES = ("espnetv2", "none")
 
