@@ -27,8 +27,8 @@ def prior_inputs(example: Mapping[str, Any]) -> dict[str, Any]:
     """The plane, labels and instances the embodied prior and the text of ``example`` read.
 
     Returns:
-      {"plane_normal": [3], "plane_offset": [], "labels": [H, W], "instances": [H, W] or
-      None}: the ``prior_*`` fields where the example has them (``prior_labels`` without
+      {"plane_normal": [3], "plane_offset": [] (None when the example has no plane: the
+      text needs none), "labels": [H, W], "instances": [H, W] or None}: the ``prior_*`` fields where the example has them (``prior_labels`` without
       ``prior_instances`` means objects come from connected components), else its own.
     """
     if "prior_labels" in example:
@@ -36,8 +36,9 @@ def prior_inputs(example: Mapping[str, Any]) -> dict[str, Any]:
     else:
         labels, instances = example["labels"], example.get("instances")
     return {
-        "plane_normal": example.get("prior_plane_normal", example["plane_normal"]),
-        "plane_offset": example.get("prior_plane_offset", example["plane_offset"]),
+        # The text needs no plane: an example with labels only (real frames) is fine.
+        "plane_normal": example.get("prior_plane_normal", example.get("plane_normal")),
+        "plane_offset": example.get("prior_plane_offset", example.get("plane_offset")),
         "labels": labels,
         "instances": instances,
     }
