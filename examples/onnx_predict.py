@@ -53,9 +53,7 @@ def _frame_without_labels(image, camera, camera_height: float) -> dict:
     return {"rgb": rgb, "K": K, "plane_normal": normal, "plane_offset": offset, "labels": None}
 
 
-def predict(
-    model, image, camera, *, labels=None, segmenter="espnetv2", camera_height=1.65
-) -> dict:
+def predict(model, image, camera, *, labels=None, segmenter="espnetv2", camera_height=1.65) -> dict:
     """{"depth": float32 [H, W] metres at the image's size, "inputs": the model inputs}."""
     meta = read_sidecar(model)
     if meta.get("format") != "onnx":

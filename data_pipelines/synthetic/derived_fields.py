@@ -28,8 +28,9 @@ def prior_inputs(example: Mapping[str, Any]) -> dict[str, Any]:
 
     Returns:
       {"plane_normal": [3], "plane_offset": [] (None when the example has no plane: the
-      text needs none), "labels": [H, W], "instances": [H, W] or None}: the ``prior_*`` fields where the example has them (``prior_labels`` without
-      ``prior_instances`` means objects come from connected components), else its own.
+      text needs none), "labels": [H, W], "instances": [H, W] or None}: the ``prior_*``
+      fields where the example has them (``prior_labels`` without ``prior_instances`` means
+      objects come from connected components), else its own.
     """
     if "prior_labels" in example:
         labels, instances = example["prior_labels"], example.get("prior_instances")

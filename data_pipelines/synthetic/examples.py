@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from data_pipelines.synthetic.derived_fields import add_derived_fields
-from data_pipelines.synthetic.label_noise import LABEL_NOISE_MODES, apply_label_noise
-from data_pipelines.synthetic.prior_camera import PRIOR_CAMERAS, prior_plane
+from data_pipelines.synthetic.label_noise import apply_label_noise
+from data_pipelines.synthetic.prior_camera import prior_plane
 from data_pipelines.synthetic.render import render_scene
 from data_pipelines.synthetic.scene import (
     SceneConfig,
@@ -24,6 +24,7 @@ from data_pipelines.synthetic.scene import (
     split_seed,
 )
 from ed_jax.errors import InputError
+from ed_jax.experiment.config import check_prior_settings
 
 # Keys whose arrays have the same shape in every example of a config (stackable).
 DENSE_KEYS = (
@@ -87,10 +88,7 @@ def generate_example(
         they assume; `labels`, `plane_normal` and `plane_offset` stay the truth);
         and, when asked for, embodied_depth [H, W] float32, caption str, depth_text str.
     """
-    if prior_camera not in PRIOR_CAMERAS:
-        raise InputError(f"prior_camera must be one of {PRIOR_CAMERAS}, got {prior_camera!r}")
-    if label_noise not in LABEL_NOISE_MODES:
-        raise InputError(f"label_noise must be one of {LABEL_NOISE_MODES}, got {label_noise!r}")
+    check_prior_settings(prior_camera, label_noise)
     scene_config = split_config(split, config)
     rng = np.random.default_rng(split_seed(split, seed, index))
     scene = sample_scene(rng, scene_config)
@@ -212,14 +210,7 @@ class SyntheticSource:
         if self.num_examples < 1:
             raise InputError(f"num_examples must be >= 1, got {self.num_examples}")
         split_config(self.split, self.config)  # validates the split name
-        if self.prior_camera not in PRIOR_CAMERAS:
-            raise InputError(
-                f"prior_camera must be one of {PRIOR_CAMERAS}, got {self.prior_camera!r}"
-            )
-        if self.label_noise not in LABEL_NOISE_MODES:
-            raise InputError(
-                f"label_noise must be one of {LABEL_NOISE_MODES}, got {self.label_noise!r}"
-            )
+        check_prior_settings(self.prior_camera, self.label_noise)
 
     def __len__(self) -> int:
         return self.num_examples

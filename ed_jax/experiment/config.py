@@ -24,6 +24,14 @@ PRIOR_CAMERAS = ("nominal", "noisy", "true")
 LABEL_NOISE_MODES = ("espnetv2", "none")
 
 
+def check_prior_settings(prior_camera: str, label_noise: str) -> None:
+    """Raises InputError unless both are known values (`PRIOR_CAMERAS`, `LABEL_NOISE_MODES`)."""
+    if prior_camera not in PRIOR_CAMERAS:
+        raise InputError(f"prior_camera must be one of {PRIOR_CAMERAS}, got {prior_camera!r}")
+    if label_noise not in LABEL_NOISE_MODES:
+        raise InputError(f"label_noise must be one of {LABEL_NOISE_MODES}, got {label_noise!r}")
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DataConfig:
     """Where examples come from.
@@ -80,14 +88,7 @@ class DataConfig:
             raise InputError(
                 f"tfds_config must name a kitti_eigen config, got {self.tfds_config!r}"
             )
-        if self.prior_camera not in PRIOR_CAMERAS:
-            raise InputError(
-                f"prior_camera must be one of {PRIOR_CAMERAS}, got {self.prior_camera!r}"
-            )
-        if self.label_noise not in LABEL_NOISE_MODES:
-            raise InputError(
-                f"label_noise must be one of {LABEL_NOISE_MODES}, got {self.label_noise!r}"
-            )
+        check_prior_settings(self.prior_camera, self.label_noise)
         if self.num_train < 1 or self.num_eval < 1:
             raise InputError(
                 f"num_train and num_eval must be >= 1, got {self.num_train} and {self.num_eval}"
