@@ -38,10 +38,6 @@ class Predictor:
             model = merge_model(graphdef, params, rest)
             return model.text_branch(text_feature, key, embodied_depth)[0]
 
-        def text_mean_depth(params, rest, text_feature, embodied_depth):
-            model = merge_model(graphdef, params, rest)
-            return model.text_branch(text_feature, None, embodied_depth)[0]
-
         def samples(params, rest, image, embodied_depth, text_feature, key, num_samples):
             model = merge_model(graphdef, params, rest)
             out = model.sample_depths(
@@ -55,7 +51,6 @@ class Predictor:
 
         self._image = jax.jit(image_depth)
         self._text = jax.jit(text_depth)
-        self._text_mean = jax.jit(text_mean_depth)
         self._samples = jax.jit(samples, static_argnums=6)
 
     def _batches(self, *arrays):
@@ -85,34 +80,21 @@ class Predictor:
     def text_depth(
         self, state, text_feature: np.ndarray, key, embodied_depth: np.ndarray | None = None
     ) -> np.ndarray:
-        """Text-branch depth [N, H, W] (eps ~ N(0, I)) for models with a text VAE.
+        """Text-branch depth [N, H, W] metres for models with a text VAE.
 
-        ``embodied_depth`` [N, H, W] metres is needed when the text branch has the embodied
-        prior (``text_branch_prior``) and ignored otherwise.
+        ``key`` draws eps ~ N(0, I); None decodes the posterior mean z = mu (eps = 0): how
+        much the sentences alone tell about depth. ``embodied_depth`` [N, H, W] metres is
+        needed when the text branch has the embodied prior (``text_branch_prior``) and ignored
+        otherwise.
         """
         n = len(text_feature)
         if embodied_depth is None:
             embodied_depth = np.zeros((n, 1, 1), np.float32)  # unused without the prior
         out = []
         for start, count, (tf, ed) in self._batches(text_feature, embodied_depth):
-            depth = self._text(state.params, state.rest, tf, ed, jax.random.fold_in(key, start))
+            batch_key = None if key is None else jax.random.fold_in(key, start)
+            depth = self._text(state.params, state.rest, tf, ed, batch_key)
             out.append(np.asarray(depth)[:count])
-        return np.concatenate(out)
-
-    def text_mean_depth(
-        self, state, text_feature: np.ndarray, embodied_depth: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Text-branch depth [N, H, W] metres decoded from the posterior mean (z = mu, eps = 0).
-
-        How much the sentences alone tell about depth; ``embodied_depth`` as in
-        :meth:`text_depth`.
-        """
-        n = len(text_feature)
-        if embodied_depth is None:
-            embodied_depth = np.zeros((n, 1, 1), np.float32)  # unused without the prior
-        out = []
-        for _, count, (tf, ed) in self._batches(text_feature, embodied_depth):
-            out.append(np.asarray(self._text_mean(state.params, state.rest, tf, ed))[:count])
         return np.concatenate(out)
 
     def uncertainty(self, state, arrays: dict, key, num_samples: int):

@@ -96,8 +96,8 @@ def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray
         )
     }
     if has_text(state):
-        text_depth = predictor.text_mean_depth(
-            state, arrays["text_feature"], arrays.get("embodied_depth")
+        text_depth = predictor.text_depth(
+            state, arrays["text_feature"], None, arrays.get("embodied_depth")
         )
         out["text_branch"] = evaluate_batch(protocol, text_depth, arrays["depth"]).result()
     return out
