@@ -24,13 +24,12 @@ from collections.abc import Callable
 from data_pipelines.kitti.embodied_eval import kitti_segmenter, load_kitti_frames
 from data_pipelines.kitti.frames import load_ground_truth, read_rgb
 from ed_jax.embodied.plane_choice import KITTI_CAMERA_HEIGHT
-from ed_jax.embodied.segmenter import bundled_espnetv2_path
 from ed_jax.errors import InputError
 from ed_jax.eval.crops import crop_mask
 from ed_jax.eval.metrics import MetricAverager
 from ed_jax.eval.protocols import KITTI_GARG_FULL, evaluate_image
 from ed_jax.eval.sparsification import protocol_sparsification
-from ed_jax.predict import DepthEstimator
+from ed_jax.predict import DepthEstimator, image_segmenter
 
 #: The protocol of this evaluation (Garg crop, full-resolution ground truth, 1e-3–80 m).
 FRAMES_PROTOCOL = KITTI_GARG_FULL
@@ -47,11 +46,7 @@ def frames_segmenter(kitti_root, *, labels_root=None, segmenter: str | None = No
     if labels_root is not None:
         return kitti_segmenter(kitti_root, labels_root=labels_root), f"files:{labels_root}"
     spec = segmenter or "espnetv2"
-    if spec == "espnetv2":
-        return kitti_segmenter(kitti_root, onnx_path=bundled_espnetv2_path()), spec
-    if spec.startswith("onnx:"):
-        return kitti_segmenter(kitti_root, onnx_path=spec[len("onnx:") :]), spec
-    raise InputError(f"--segmenter must be espnetv2 or onnx:PATH, got {spec!r}")
+    return image_segmenter(spec), spec  # predict's parser: the spec is checked there
 
 
 def evaluate_frames_workdir(
