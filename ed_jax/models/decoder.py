@@ -44,6 +44,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ed_jax.errors import InputError
+from ed_jax.models.convolutions import Conv3x3, PointwiseConv, conv3x3
 from ed_jax.models.restormer import RestormerStage, Upsample
 
 
@@ -75,9 +76,7 @@ class DepthDecoder(nnx.Module):
         self.latent_dim = latent_dim
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
-        self.latent_projection = nnx.Conv(
-            latent_dim, widths[0], kernel_size=(3, 3), padding="SAME", rngs=rngs
-        )
+        self.latent_projection = Conv3x3(latent_dim, widths[0], rngs=rngs)
         self.stages = nnx.List(
             [
                 RestormerStage(w, h, n, expansion, rngs=rngs)
@@ -94,13 +93,8 @@ class DepthDecoder(nnx.Module):
                 )
             self.skip_projections = nnx.List(
                 [
-                    nnx.Conv(
-                        c,
-                        w,
-                        kernel_size=(1, 1),
-                        use_bias=False,
-                        kernel_init=nnx.initializers.zeros,
-                        rngs=rngs,
+                    PointwiseConv(
+                        c, w, use_bias=False, kernel_init=nnx.initializers.zeros, rngs=rngs
                     )
                     for c, w in zip(skip_channels, widths[1:], strict=True)
                 ]
@@ -110,11 +104,9 @@ class DepthDecoder(nnx.Module):
         fraction = (initial_depth - min_depth) / (max_depth - min_depth)
         self.initial_logit = math.log(fraction / (1.0 - fraction))
         self.prior_gain = nnx.Param(jnp.ones((), jnp.float32)) if embodied_prior else None
-        self.depth_head = nnx.Conv(
+        self.depth_head = Conv3x3(
             widths[-1],
             1,
-            kernel_size=(3, 3),
-            padding="SAME",
             # A 10x smaller than LeCun init keeps the initial logits near the bias, so the
             # untrained net predicts ~initial_depth instead of spanning the whole range.
             kernel_init=nnx.initializers.variance_scaling(0.01, "fan_in", "truncated_normal"),
@@ -125,14 +117,7 @@ class DepthDecoder(nnx.Module):
         # Per-pixel trust in the correction (see the module docstring): zero kernel, zero bias,
         # so every pixel starts at gate 1/2 and the gate opens or closes by learning.
         self.prior_gate = (
-            nnx.Conv(
-                widths[-1],
-                1,
-                kernel_size=(3, 3),
-                padding="SAME",
-                kernel_init=nnx.initializers.zeros,
-                rngs=rngs,
-            )
+            Conv3x3(widths[-1], 1, kernel_init=nnx.initializers.zeros, rngs=rngs)
             if prior_gate
             else None
         )
@@ -179,11 +164,22 @@ class DepthDecoder(nnx.Module):
             if skips is not None:
                 x = x + self.skip_projections[level - 1](skips[level - 1])
             x = self.stages[level](x)
-        logits = self.depth_head(x)[..., 0]  # [B, H, W]
         aux = {}
+        if prior_depth is not None and self.prior_gate is not None:
+            # Head and gate read the same features: one 2-channel convolution reads them once
+            # (two 1-channel ones cost twice the memory traffic, forward and backward).
+            head, gate = self.depth_head, self.prior_gate
+            both = conv3x3(
+                x,
+                jnp.concatenate([head.kernel[...], gate.kernel[...]], axis=-1),
+                jnp.concatenate([head.bias[...], gate.bias[...]]),
+            )
+            logits, gate_logits = both[..., 0], both[..., 1]  # [B, H, W] each
+        else:
+            logits, gate_logits = self.depth_head(x)[..., 0], None
         if prior_depth is not None:
-            if self.prior_gate is not None:
-                gate = jax.nn.sigmoid(self.prior_gate(x)[..., 0])  # [B, H, W] in (0, 1)
+            if gate_logits is not None:
+                gate = jax.nn.sigmoid(gate_logits)  # [B, H, W] in (0, 1)
                 logits = self.initial_logit + gate * (logits - self.initial_logit)
                 aux["prior_gate"] = gate
             logits = logits + self.prior_gain[...] * self.prior_offset(prior_depth)

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ed_jax.errors import InputError
+from ed_jax.models.convolutions import Conv3x3
 from ed_jax.models.restormer import Downsample, RestormerStage
 
 
@@ -72,9 +73,7 @@ class RestormerEncoder(nnx.Module):
         rngs: nnx.Rngs,
     ):
         self.in_channels = in_channels
-        self.patch_embed = nnx.Conv(
-            in_channels, widths[0], kernel_size=(3, 3), padding="SAME", use_bias=False, rngs=rngs
-        )
+        self.patch_embed = Conv3x3(in_channels, widths[0], use_bias=False, rngs=rngs)
         self.stages = nnx.List(
             [
                 RestormerStage(w, h, n, expansion, rngs=rngs)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ed_jax.errors import InputError
+from ed_jax.models.convolutions import Conv3x3, DepthwiseConv3x3, PointwiseConv
 
 
 def pixel_unshuffle(x: jax.Array, factor: int) -> jax.Array:
@@ -62,36 +63,6 @@ def pixel_shuffle(x: jax.Array, factor: int) -> jax.Array:
     return x.reshape(b, h * factor, w * factor, c)
 
 
-def _conv(in_ch: int, out_ch: int, kernel: int, *, rngs: nnx.Rngs) -> nnx.Conv:
-    return nnx.Conv(
-        in_ch, out_ch, kernel_size=(kernel, kernel), padding="SAME", use_bias=False, rngs=rngs
-    )
-
-
-class DepthwiseConv3x3(nnx.Module):
-    """3x3 depthwise convolution, 'SAME' zero padding, no bias.
-
-    Same parameter (``kernel`` [3, 3, 1, C]) and result as ``nnx.Conv(C, C, 3,
-    feature_group_count=C, use_bias=False)``, computed as nine shifted multiply-adds: XLA's CPU
-    grouped convolution is ~20x slower forward and ~7x slower backward at [8, 96, 320, 42]
-    (measured on 2 cores), and this form fuses into one elementwise loop on every backend.
-    """
-
-    def __init__(self, channels: int, *, rngs: nnx.Rngs):
-        self.kernel = nnx.Param(nnx.initializers.lecun_normal()(rngs.params(), (3, 3, 1, channels)))
-
-    def __call__(self, x: jax.Array) -> jax.Array:
-        """[B, H, W, C] → [B, H, W, C]."""
-        _, h, w, _ = x.shape
-        kernel = self.kernel[...]
-        padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))  # [B, H+2, W+2, C]
-        out = jnp.zeros_like(x)
-        for i in range(3):
-            for j in range(3):
-                out = out + padded[:, i : i + h, j : j + w, :] * kernel[i, j, 0]
-        return out
-
-
 class ChannelAttention(nnx.Module):
     """MDTA: multi-Dconv head transposed (channel-wise) self-attention."""
 
@@ -101,9 +72,9 @@ class ChannelAttention(nnx.Module):
         self.heads = heads
         # Restormer starts the per-head temperature at 1 and learns it.
         self.temperature = nnx.Param(jnp.ones((heads, 1, 1), jnp.float32))
-        self.qkv = _conv(channels, 3 * channels, 1, rngs=rngs)
+        self.qkv = PointwiseConv(channels, 3 * channels, use_bias=False, rngs=rngs)
         self.qkv_dwconv = DepthwiseConv3x3(3 * channels, rngs=rngs)
-        self.project_out = _conv(channels, channels, 1, rngs=rngs)
+        self.project_out = PointwiseConv(channels, channels, use_bias=False, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """[B, H, W, C] → [B, H, W, C]."""
@@ -132,9 +103,9 @@ class GatedFeedForward(nnx.Module):
     def __init__(self, channels: int, expansion: float, *, rngs: nnx.Rngs):
         hidden = int(channels * expansion)  # Restormer truncates, e.g. 48·2.66 → 127
         self.hidden = hidden
-        self.project_in = _conv(channels, 2 * hidden, 1, rngs=rngs)
+        self.project_in = PointwiseConv(channels, 2 * hidden, use_bias=False, rngs=rngs)
         self.dwconv = DepthwiseConv3x3(2 * hidden, rngs=rngs)
-        self.project_out = _conv(hidden, channels, 1, rngs=rngs)
+        self.project_out = PointwiseConv(hidden, channels, use_bias=False, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """[B, H, W, C] → [B, H, W, C]."""
@@ -183,7 +154,7 @@ class Downsample(nnx.Module):
     def __init__(self, in_channels: int, out_channels: int, *, rngs: nnx.Rngs):
         if out_channels % 4:
             raise InputError(f"out_channels={out_channels} must be divisible by 4")
-        self.conv = _conv(in_channels, out_channels // 4, 3, rngs=rngs)
+        self.conv = Conv3x3(in_channels, out_channels // 4, use_bias=False, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return pixel_unshuffle(self.conv(x), 2)
@@ -196,7 +167,7 @@ class Upsample(nnx.Module):
     """
 
     def __init__(self, in_channels: int, out_channels: int, *, rngs: nnx.Rngs):
-        self.conv = _conv(in_channels, 4 * out_channels, 3, rngs=rngs)
+        self.conv = Conv3x3(in_channels, 4 * out_channels, use_bias=False, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return pixel_shuffle(self.conv(x), 2)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ed_jax.errors import InputError
+from ed_jax.models.convolutions import Conv3x3, PointwiseConv
 from ed_jax.models.restormer import RestormerStage
 
 
@@ -42,13 +43,9 @@ class ConditionalSampler(nnx.Module):
         self.latent_dim = latent_dim
         self.conditioned = conditioned
         cond_channels = 2 * latent_dim if conditioned else 0
-        self.input_projection = nnx.Conv(
-            in_channels + cond_channels, width, kernel_size=(1, 1), rngs=rngs
-        )
+        self.input_projection = PointwiseConv(in_channels + cond_channels, width, rngs=rngs)
         self.blocks = RestormerStage(width, heads, blocks, expansion, rngs=rngs)
-        self.output_projection = nnx.Conv(
-            width, latent_dim, kernel_size=(3, 3), padding="SAME", rngs=rngs
-        )
+        self.output_projection = Conv3x3(width, latent_dim, rngs=rngs)
 
     def __call__(
         self, features: jax.Array, mu: jax.Array | None = None, sigma: jax.Array | None = None

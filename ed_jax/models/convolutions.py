@@ -1,0 +1,151 @@
+"""The convolutions of the network (1x1, 3x3 depthwise, 3x3 dense), written for XLA's CPU backend.
+
+All three keep ``nnx.Conv``'s parameters (names, shapes, initial values from the same random
+draws), so checkpoints and the PyTorch peer's weight mapping are unaffected; only the
+computation differs, within float32 rounding (tests/test_models_convolutions.py).
+
+Why not ``nnx.Conv`` (forward + backward on 2 CPU cores, ``python -m
+experiments.bench.convolutions``, and both train steps of ``small`` timed side by side in one
+process; numbers in docs/results.md):
+
+- a 1x1 convolution lowered as ``conv_general_dilated`` is 2-4x slower than the same product
+  written as a matmul over the flattened pixels ([4, 24, 80, 24] → 126 channels: 5.8 ms
+  against 1.5 ms): XLA transposes both operands of the kernel gradient first;
+- a grouped (depthwise) ``conv_general_dilated`` is 15-25x slower than nine shifted
+  multiply-adds;
+- a dense 3x3 convolution with at least 8 output channels as one matmul over the nine taps
+  stacked along the channels (im2col) is, alone, between 0.8x and 1.3x the speed of
+  ``conv_general_dilated``, but makes both train steps 2-4 % faster; with fewer output
+  channels the matmul is a skinny matrix-vector product and stays off.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+from jax import lax
+
+_PAD_HW = ((0, 0), (1, 1), (1, 1), (0, 0))  # 'SAME' zero padding of a 3x3 window, NHWC
+_LECUN_NORMAL = nnx.initializers.lecun_normal()  # nnx.Conv's default kernel initialiser
+
+
+class PointwiseConv(nnx.Module):
+    """1x1 convolution as a matmul over pixels: [B, H, W, C_in] → [B, H, W, C_out].
+
+    Same parameters as ``nnx.Conv(C_in, C_out, kernel_size=(1, 1))``: ``kernel``
+    [1, 1, C_in, C_out] (LeCun normal by default) and, with ``use_bias``, ``bias`` [C_out].
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        *,
+        use_bias: bool = True,
+        kernel_init=_LECUN_NORMAL,
+        rngs: nnx.Rngs,
+    ):
+        # Keys drawn in nnx.Conv's order (kernel, then bias), so initial values are identical.
+        self.kernel = nnx.Param(kernel_init(rngs.params(), (1, 1, in_channels, out_channels)))
+        if use_bias:
+            self.bias = nnx.Param(
+                nnx.initializers.zeros(rngs.params(), (out_channels,), jnp.float32)
+            )
+        else:
+            self.bias = nnx.data(None)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        *lead, channels = x.shape
+        kernel = self.kernel[...]
+        out = x.reshape(-1, channels) @ kernel.reshape(channels, kernel.shape[-1])
+        if self.bias is not None:
+            out = out + self.bias[...]
+        return out.reshape(*lead, kernel.shape[-1])
+
+
+def depthwise_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """3x3 depthwise cross-correlation with zero 'SAME' padding, no bias, as nine shifted
+    multiply-adds (JAX differentiates it; a hand-written backward pass that re-reads the input
+    per tap measured 2-3 % slower in both train steps).
+
+    Args:
+        x: [B, H, W, C].
+        kernel: [3, 3, C] (tap (i, j) multiplies the pixel at offset (i - 1, j - 1)).
+
+    Returns:
+        [B, H, W, C].
+    """
+    _, h, w, _ = x.shape
+    padded = jnp.pad(x, _PAD_HW)  # [B, H+2, W+2, C]
+    out = jnp.zeros_like(x)
+    for i in range(3):
+        for j in range(3):
+            out = out + padded[:, i : i + h, j : j + w, :] * kernel[i, j]
+    return out
+
+
+class DepthwiseConv3x3(nnx.Module):
+    """3x3 depthwise convolution, 'SAME' zero padding, no bias: [B, H, W, C] → [B, H, W, C].
+
+    Same parameter (``kernel`` [3, 3, 1, C]) and result as ``nnx.Conv(C, C, 3,
+    feature_group_count=C, use_bias=False)``, computed by :func:`depthwise_conv3x3`.
+    """
+
+    def __init__(self, channels: int, *, rngs: nnx.Rngs):
+        self.kernel = nnx.Param(nnx.initializers.lecun_normal()(rngs.params(), (3, 3, 1, channels)))
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return depthwise_conv3x3(x, self.kernel[:, :, 0, :])
+
+
+#: Below this many output channels :class:`Conv3x3` keeps ``conv_general_dilated``.
+IM2COL_MIN_OUT_CHANNELS = 8
+
+
+class Conv3x3(nnx.Module):
+    """3x3 convolution, stride 1, zero 'SAME' padding: [B, H, W, C_in] → [B, H, W, C_out].
+
+    Same parameters as ``nnx.Conv(C_in, C_out, kernel_size=(3, 3), padding="SAME")``:
+    ``kernel`` [3, 3, C_in, C_out] (HWIO) and, with ``use_bias``, ``bias`` [C_out].
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        *,
+        use_bias: bool = True,
+        kernel_init=_LECUN_NORMAL,
+        bias_init=nnx.initializers.zeros,
+        rngs: nnx.Rngs,
+    ):
+        # Keys drawn in nnx.Conv's order (kernel, then bias), so initial values are identical.
+        self.kernel = nnx.Param(kernel_init(rngs.params(), (3, 3, in_channels, out_channels)))
+        if use_bias:
+            self.bias = nnx.Param(bias_init(rngs.params(), (out_channels,), jnp.float32))
+        else:
+            self.bias = nnx.data(None)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return conv3x3(x, self.kernel[...], None if self.bias is None else self.bias[...])
+
+
+def conv3x3(x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None) -> jax.Array:
+    """:class:`Conv3x3`'s computation: x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO),
+    bias [C_out] or None → [B, H, W, C_out]."""
+    b, h, w, channels = x.shape
+    out_channels = kernel.shape[-1]
+    if out_channels >= IM2COL_MIN_OUT_CHANNELS:
+        padded = jnp.pad(x, _PAD_HW)
+        # [B, H, W, 9·C_in], tap-major (i, j, c): the order of kernel.reshape(9·C_in, C_out).
+        patches = jnp.concatenate(
+            [padded[:, i : i + h, j : j + w, :] for i in range(3) for j in range(3)], axis=-1
+        )
+        out = patches.reshape(-1, 9 * channels) @ kernel.reshape(9 * channels, out_channels)
+        out = out.reshape(b, h, w, out_channels)
+    else:
+        out = lax.conv_general_dilated(
+            x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+        )
+    return out if bias is None else out + bias

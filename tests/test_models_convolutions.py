@@ -1,0 +1,159 @@
+"""The network's convolutions against XLA's own: same parameters, same values, same gradients.
+
+`ed_jax.models.convolutions` rewrites the 1x1, depthwise 3x3 and dense 3x3 convolutions for
+speed (a matmul, shifted multiply-adds, im2col). Every rewrite must keep the numbers:
+outputs and gradients equal ``lax.conv_general_dilated``'s within 1e-5 relative, and the
+whole model's gradients equal those of the model built on the reference convolutions.
+"""
+
+import contextlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+from jax import lax
+
+from ed_jax.models import convolutions, model_config
+from ed_jax.models.convolutions import Conv3x3, DepthwiseConv3x3, PointwiseConv
+from ed_jax.train.model_init import init_model
+
+RNG = np.random.default_rng(0)
+NHWC = ("NHWC", "HWIO", "NHWC")
+
+
+def _reference_conv(x, kernel, bias=None, groups=1):
+    out = lax.conv_general_dilated(
+        x,
+        kernel,
+        (1, 1),
+        "SAME",
+        dimension_numbers=NHWC,
+        feature_group_count=groups,
+        precision=lax.Precision.HIGHEST,
+    )
+    return out if bias is None else out + bias
+
+
+def _relative_error(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
+
+
+def _value_and_grads(fn, x, params):
+    """fn(x, *params) [B, H, W, C] → its value and the gradients of a nonlinear scalar of it
+    with respect to x and every parameter (tanh, so no gradient is a plain constant)."""
+    loss = lambda x, *p: jnp.sum(jnp.tanh(fn(x, *p)) * jnp.arange(1.0, 1.0 + fn(x, *p).shape[-1]))
+    grads = jax.grad(loss, argnums=tuple(range(1 + len(params))))(x, *params)
+    return fn(x, *params), grads
+
+
+def _assert_matches(fn, reference, x, params):
+    out, grads = _value_and_grads(fn, x, params)
+    ref_out, ref_grads = _value_and_grads(reference, x, params)
+    assert out.shape == ref_out.shape
+    assert _relative_error(out, ref_out) < 1e-5
+    for grad, ref_grad in zip(grads, ref_grads, strict=True):
+        assert grad.shape == ref_grad.shape
+        assert _relative_error(grad, ref_grad) < 1e-5
+
+
+@pytest.mark.parametrize("use_bias", [False, True])
+def test_pointwise_conv_has_nnx_convs_parameters_values_and_gradients(use_bias):
+    conv = PointwiseConv(6, 10, use_bias=use_bias, rngs=nnx.Rngs(3))
+    twin = nnx.Conv(6, 10, kernel_size=(1, 1), use_bias=use_bias, rngs=nnx.Rngs(3))
+    np.testing.assert_array_equal(conv.kernel[...], twin.kernel[...])
+    assert (conv.bias is None) == (twin.bias is None)
+    x = jnp.asarray(RNG.normal(size=(2, 5, 7, 6)), jnp.float32)
+    graphdef, _ = nnx.split(conv)
+
+    def ours(x, kernel, bias=None):
+        params = {"kernel": kernel} if bias is None else {"kernel": kernel, "bias": bias}
+        return nnx.merge(graphdef, params)(x)
+
+    params = (conv.kernel[...],)
+    if use_bias:
+        params += (jnp.asarray(RNG.normal(size=(10,)), jnp.float32),)
+    _assert_matches(ours, _reference_conv, x, params)
+
+
+def test_depthwise_shifted_form_equals_the_grouped_convolution_and_its_gradients():
+    conv = DepthwiseConv3x3(7, rngs=nnx.Rngs(1))
+    x = jnp.asarray(RNG.normal(size=(3, 6, 9, 7)), jnp.float32)
+    kernel = conv.kernel[...]  # [3, 3, 1, C]
+    _assert_matches(
+        lambda x, k: convolutions.depthwise_conv3x3(x, k[:, :, 0, :]),
+        lambda x, k: _reference_conv(x, k, groups=7),
+        x,
+        (kernel,),
+    )
+    # The module reads its parameter the same way.
+    np.testing.assert_allclose(conv(x), _reference_conv(x, kernel, groups=7), atol=1e-5)
+
+
+@pytest.mark.parametrize("out_channels", [1, 5, 8, 12])
+def test_conv3x3_both_paths_have_nnx_convs_parameters_values_and_gradients(out_channels):
+    # 8 and 12 output channels take the im2col matmul, 1 and 5 conv_general_dilated.
+    init = nnx.initializers.constant(0.25)
+    conv = Conv3x3(4, out_channels, bias_init=init, rngs=nnx.Rngs(2))
+    twin = nnx.Conv(4, out_channels, kernel_size=(3, 3), bias_init=init, rngs=nnx.Rngs(2))
+    np.testing.assert_array_equal(conv.kernel[...], twin.kernel[...])
+    np.testing.assert_array_equal(conv.bias[...], twin.bias[...])
+    x = jnp.asarray(RNG.normal(size=(2, 6, 10, 4)), jnp.float32)
+    np.testing.assert_allclose(conv(x), twin(x), atol=1e-5)
+    bias = jnp.asarray(RNG.normal(size=(out_channels,)), jnp.float32)
+    _assert_matches(convolutions.conv3x3, _reference_conv, x, (conv.kernel[...], bias))
+
+
+@contextlib.contextmanager
+def _reference_convolutions(monkeypatch):
+    """Every rewritten convolution computed by lax.conv_general_dilated instead."""
+
+    def pointwise(self, x):
+        return _reference_conv(x, self.kernel[...], None if self.bias is None else self.bias[...])
+
+    def depthwise(self, x):
+        return _reference_conv(x, self.kernel[...], groups=x.shape[-1])
+
+    with monkeypatch.context() as patch:
+        patch.setattr(PointwiseConv, "__call__", pointwise)
+        patch.setattr(DepthwiseConv3x3, "__call__", depthwise)
+        patch.setattr(convolutions, "conv3x3", _reference_conv)
+        patch.setattr("ed_jax.models.decoder.conv3x3", _reference_conv)
+        yield
+
+
+def test_whole_model_gradients_equal_those_on_xlas_convolutions(monkeypatch):
+    # small's widths (every convolution path: im2col and not, skips, gate, sampler) at a
+    # quarter of its image size, for compile time.
+    config = model_config("small", image_size=(48, 80))
+    h, w = config.image_size
+    model = init_model(config, 0)
+    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    rgb = jnp.asarray(RNG.uniform(size=(2, h, w, 3)), jnp.float32)
+    prior = jnp.asarray(RNG.uniform(2, 60, size=(2, h, w)), jnp.float32)
+    text = jnp.asarray(RNG.normal(size=(2, config.text_feature_dim)), jnp.float32)
+    target = jnp.asarray(RNG.uniform(2, 60, size=(2, h, w)), jnp.float32)
+    key = jax.random.key(0)
+
+    def loss(params):
+        model = nnx.merge(graphdef, params, rest)
+        mu, sigma, _ = model.text_prior(text, 2)
+        image_depth, _ = model.image_branch(rgb, prior, mu, sigma)
+        text_depth, _ = model.text_branch(text, key, prior)
+        return jnp.mean(jnp.log(image_depth / target) ** 2) + jnp.mean(
+            jnp.log(text_depth / target) ** 2
+        )
+
+    grads = jax.grad(loss)(params)
+    with _reference_convolutions(monkeypatch):
+        reference = jax.grad(loss)(params)
+    flat, flat_ref = jax.tree.leaves_with_path(grads), jax.tree.leaves(reference)
+    assert len(flat) == len(flat_ref) > 20
+    moved = 0
+    for (path, grad), ref in zip(flat, flat_ref, strict=True):
+        scale = float(np.max(np.abs(ref)))
+        moved += scale > 0
+        assert _relative_error(grad, ref) < 1e-5, jax.tree_util.keystr(path)
+    assert moved > len(flat) // 2  # the comparison is not between zeros
