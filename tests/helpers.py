@@ -8,6 +8,7 @@ processes of the kill-and-resume test get the variables from their parent).
 
 from __future__ import annotations
 
+import importlib
 import os
 import pathlib
 from types import SimpleNamespace
@@ -33,6 +34,18 @@ def require_shared(*parts: str) -> pathlib.Path:
             pytest.fail(message + "; CI must have it")
         pytest.skip(message)
     return path
+
+
+def require_module(name: str):
+    """Import `name` (torch, transformers: requirements-parity.lock); skips when absent, fails
+    when CI is set (`make test` installs them, so a missing one is a broken install)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as error:
+        message = f"{name} is not installed (requirements-parity.lock): {error}"
+        if os.environ.get("CI"):
+            pytest.fail(message + "; CI must have it")
+        pytest.skip(message, allow_module_level=True)  # also at a test module's import
 
 
 # --- A stand-in for DepthModel (train steps, loop, checkpoints) ----------------------------

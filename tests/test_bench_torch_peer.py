@@ -7,16 +7,17 @@ keep the JAX compiles short; every parameter shape is independent of the input s
 the same parameters, batch and text-step noise:
 
 - the losses (loss, silog, kl) equal the jitted JAX steps' metrics;
-- every parameter gradient equals JAX's within 1e-5 relative, per leaf
+- every parameter gradient equals JAX's within 2e-5 relative, per leaf
   ``||g_torch − g_jax||₂ / ||g_jax||₂`` (a leaf whose JAX gradient is exactly zero, e.g. the
   skip projections on a text step, must be exactly zero in torch too), asserted on the max over
-  leaves, with torch's native CPU kernels; with oneDNN (torch's default, the benchmarked path)
-  within 2e-5 (see ``ONEDNN_RTOL``);
+  leaves, with torch's native CPU kernels and with oneDNN (torch's default, the benchmarked
+  path); see ``GRADIENT_RTOL`` for why 2e-5;
 - one text step then one image step (clip, per-group Adam, learning rate) give the same
   parameters, within 1 % of the step's learning rate;
 - the parameter counts per group match.
 
-Needs torch (the ``parity`` extra); run with ``pytest -m parity tests/test_bench_torch_peer.py``.
+Needs torch (requirements-parity.lock, which ``make test`` installs); skipped where torch is
+absent, failed when ``CI`` is set.
 """
 
 from __future__ import annotations
@@ -33,20 +34,24 @@ from ed_jax.train import schedules, steps, train_state
 from ed_jax.train.losses import LossConfig, eps_batch_kl_loss, text_kl_loss
 from ed_jax.train.model_init import init_model
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, merge_model
+from tests.helpers import require_module
 
 pytestmark = pytest.mark.parity
-torch = pytest.importorskip("torch")
+torch = require_module("torch")
 
 from experiments.bench import torch_peer  # noqa: E402  (needs torch)
 
 CONFIG = model_config("small", image_size=(64, 128))
 BATCH_SIZE = 2
-GRADIENT_RTOL = 1e-5
-#: With oneDNN, torch's default CPU kernels and the ones the benchmark times, one leaf (the
-#: MDTA temperature of decoder level 2, a scalar summed over every pixel) is 1.04e-5 from a
-#: float64 torch reference on the text step (native kernels: 2.5e-6); JAX's largest error on
-#: any leaf against that reference is 2.8e-6 (text) and 3.7e-6 (image), torch's on every other
-#: leaf ≤ 4.1e-6. So the oneDNN path gets 2e-5.
+#: Per-leaf tolerance of torch's gradients against JAX's, with torch's native CPU kernels and
+#: with oneDNN (its default, the benchmarked path). The worst leaves are scalars summed over
+#: every pixel (MDTA temperatures), so both sides' float32 summation orders show there. Against
+#: a float64 torch reference (image step): JAX 8.9e-6 on rgb_encoder level 3's temperature since
+#: ed_jax.models.convolutions (1x1 convolutions as matmuls, im2col; 4.0e-6 before), every other
+#: JAX leaf ≤ 3.3e-6; torch native 2.5e-6, oneDNN 1.04e-5 (text step, decoder level 2). The
+#: two errors add up, so 2e-5 for both; the rewrite itself is held to 1e-5 against XLA's own
+#: convolutions in tests/test_models_convolutions.py.
+GRADIENT_RTOL = 2e-5
 ONEDNN_RTOL = 2e-5
 LOSS_CONFIG = LossConfig()
 OPTIMIZER_CONFIG = train_state.OptimizerConfig()
@@ -150,7 +155,7 @@ def jax_reference(setup):
 @pytest.mark.parametrize("onednn", [False, True], ids=["native", "onednn"])
 @pytest.mark.parametrize("kind", ["text", "image"])
 def test_losses_and_gradients_match_jax(setup, jax_reference, kind, onednn):
-    """Native torch kernels: 1e-5. oneDNN (the benchmarked path): 2e-5, see ONEDNN_RTOL."""
+    """Native torch kernels and oneDNN (the benchmarked path): 2e-5, see GRADIENT_RTOL."""
     _, _, batch, params0, noise0 = setup
     jax_loss, jax_grads = jax_reference(kind)
     with torch.backends.mkldnn.flags(enabled=onednn):

@@ -1,15 +1,15 @@
 """Parity of `TextEncoder` with Hugging Face's PyTorch `CLIPTextModelWithProjection`.
 
-Deselected by default (pyproject: -m 'not parity'). Run with:
-
-    .venv/bin/pip install torch==2.13.0 transformers && \
-        .venv/bin/python -m pytest -q -m parity tests/test_text_parity.py
+Needs torch and transformers (requirements-parity.lock, which ``make test`` installs); skipped
+where they are absent, failed when ``CI`` is set. Alone:
+``pytest -m parity tests/test_text_parity.py``.
 """
 
 import numpy as np
 import pytest
 
 from ed_jax.text import load_text_encoder
+from tests.helpers import require_module
 
 pytestmark = pytest.mark.parity
 
@@ -18,13 +18,8 @@ VOCAB, CONTEXT = 99, 16
 
 @pytest.fixture
 def torch_and_transformers():
-    # Imported here, not at module level: collecting the default suite (which deselects
-    # this test) must not pay for importing torch.
-    torch = pytest.importorskip("torch", reason="parity test needs torch (see module docstring)")
-    transformers = pytest.importorskip(
-        "transformers", reason="parity test needs transformers (see module docstring)"
-    )
-    return torch, transformers
+    # Imported here, not at module level: `-m "not parity"` runs must not pay for torch.
+    return require_module("torch"), require_module("transformers")
 
 
 def _random_hf_model(torch, transformers, tmp_path, eos_token_id, hidden_act):
