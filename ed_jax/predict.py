@@ -22,7 +22,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ed_jax import geometry
-from ed_jax.embodied.plane_choice import nominal_plane
+from ed_jax.embodied.plane_choice import nominal_plane, plane_description
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.embodied.segmenter import make_segmenter, read_label_png
 from ed_jax.errors import InputError
 from ed_jax.eval.inference import Predictor
@@ -31,6 +32,11 @@ from ed_jax.geometry.kb_crop import KB_CROP_HW, uncrop_kb
 from ed_jax.model_inputs import model_inputs
 from ed_jax.text.featurizer import make_featurizer
 from ed_jax.text.text_features import encode_texts
+
+#: Where a frame's ground plane comes from: the camera (its file or calibration: for KITTI
+#: files the nominal mounting), or estimated from the frame's labels with the camera's plane
+#: as the nominal one it corrects and falls back to (``ed_jax.embodied.plane_estimation``).
+PREDICT_PLANES = ("camera", "estimated")
 
 #: Segmenters built so far, by spec (an ONNX session costs ~0.1 s to create).
 _SEGMENTERS: dict = {}
@@ -71,12 +77,18 @@ def image_segmenter(spec: str = "espnetv2"):
 
 
 def read_frame(
-    image, camera, *, labels=None, segmenter: str = "espnetv2", camera_height: float = 1.65
+    image,
+    camera,
+    *,
+    labels=None,
+    segmenter: str = "espnetv2",
+    camera_height: float = 1.65,
+    plane: str = "camera",
 ) -> dict:
     """An image file with its camera and labels, every input checked (see :func:`make_frame`).
 
     Args:
-      image, camera, labels, segmenter, camera_height: as in :func:`predict_depth`.
+      image, camera, labels, segmenter, camera_height, plane: as in :func:`predict_depth`.
     """
     if not camera_height > 0:
         raise InputError(f"camera height must be > 0, got {camera_height}")
@@ -90,11 +102,47 @@ def read_frame(
         labels=None if not labels else read_label_png(labels),
         segmenter=segmenter,
         camera_height=camera_height,
+        plane=plane,
     )
 
 
+def frame_plane(plane: str, labels, K, normal, offset) -> tuple[np.ndarray, float, dict]:
+    """The ground plane of one frame: the camera's, or estimated from its labels.
+
+    Args:
+      plane: one of `PREDICT_PLANES`.
+      labels: uint8 [H, W] Cityscapes ids; K: [3, 3] intrinsics of that image.
+      normal, offset: the camera's plane ([3] unit normal, metres), the nominal one the
+        estimate corrects (and keeps where it is not confident).
+
+    Returns:
+      (normal [3], offset metres, description): the description is JSON-ready, with
+      ``plane``, ``pitch_deg``, ``roll_deg``, ``height_m`` (the image's camera frame) and, for
+      ``estimated``, ``fallback`` and (when it fell back) ``reason``.
+    """
+    if plane not in PREDICT_PLANES:
+        raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+    if plane == "camera":
+        summary = plane_description(normal, offset)
+        description = {
+            "plane": "camera",
+            "pitch_deg": summary["pitch_deg"],
+            "roll_deg": summary["roll_deg"],
+            "height_m": summary["height"],
+        }
+        return np.asarray(normal), float(offset), description
+    estimate = estimate_plane(labels, K, normal, offset)
+    return estimate.normal, estimate.offset, {"plane": "estimated", **estimate.description()}
+
+
 def make_frame(
-    rgb: np.ndarray, camera, *, labels=None, segmenter: str = "espnetv2", camera_height=1.65
+    rgb: np.ndarray,
+    camera,
+    *,
+    labels=None,
+    segmenter: str = "espnetv2",
+    camera_height=1.65,
+    plane: str = "camera",
 ) -> dict:
     """An image array with its camera and labels (segmented when not given), checked.
 
@@ -105,11 +153,16 @@ def make_frame(
       labels: uint8 [H, W] Cityscapes ids, or None to run ``segmenter``.
       segmenter: ``"espnetv2"`` or ``"onnx:PATH"``.
       camera_height: metres, for KITTI calibrations.
+      plane: "camera" (the camera's plane) or "estimated" (from the labels, the camera's
+        plane where not confident; :func:`frame_plane`).
 
     Returns:
       {"rgb": uint8 [H, W, 3], "K": [3, 3] of that image, "plane_normal": [3],
-      "plane_offset": metres, "labels": uint8 [H, W] Cityscapes ids}.
+      "plane_offset": metres, "labels": uint8 [H, W] Cityscapes ids, "plane": the plane's
+      JSON-ready description (:func:`frame_plane`)}.
     """
+    if plane not in PREDICT_PLANES:
+        raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise InputError(f"rgb must be uint8 [H, W, 3], got {rgb.dtype} {rgb.shape}")
@@ -121,7 +174,15 @@ def make_frame(
         labels = image_segmenter(segmenter).segment(rgb)
     if np.shape(labels) != hw:
         raise InputError(f"labels shape {np.shape(labels)} differs from the image's {hw}")
-    return {"rgb": rgb, "K": K, "plane_normal": normal, "plane_offset": offset, "labels": labels}
+    normal, offset, description = frame_plane(plane, labels, K, normal, offset)
+    return {
+        "rgb": rgb,
+        "K": K,
+        "plane_normal": normal,
+        "plane_offset": offset,
+        "labels": labels,
+        "plane": description,
+    }
 
 
 def crop_for(config) -> str:
@@ -183,11 +244,26 @@ class DepthEstimator:
       segmenter: ``"espnetv2"`` (the bundled model) or ``"onnx:PATH"``.
       batch_size: images per compiled call.
       log: where progress lines go (None: silent).
+      plane: ``"camera"`` or ``"estimated"`` (each image's plane from its labels; see
+        :func:`frame_plane`).
     """
 
-    def __init__(self, run, state, config, *, segmenter="espnetv2", batch_size=1, log=print):
+    def __init__(
+        self,
+        run,
+        state,
+        config,
+        *,
+        segmenter="espnetv2",
+        batch_size=1,
+        log=print,
+        plane: str = "camera",
+    ):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise InputError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        if plane not in PREDICT_PLANES:
+            raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+        self.plane = plane
         self.run, self.state, self.config = run, state, config
         self.segmenter = segmenter
         self.batch_size = batch_size
@@ -206,7 +282,12 @@ class DepthEstimator:
     def frame(self, rgb: np.ndarray, camera, *, labels=None, camera_height=1.65) -> dict:
         """:func:`make_frame` with this estimator's segmenter."""
         return make_frame(
-            rgb, camera, labels=labels, segmenter=self.segmenter, camera_height=camera_height
+            rgb,
+            camera,
+            labels=labels,
+            segmenter=self.segmenter,
+            camera_height=camera_height,
+            plane=self.plane,
         )
 
     def predict(self, rgb, camera, *, labels=None, camera_height: float = 1.65):
@@ -300,6 +381,7 @@ def predict_depth(
     labels=None,
     segmenter: str = "espnetv2",
     camera_height: float = 1.65,
+    plane: str = "camera",
 ) -> dict:
     """Depth of one image file from the run in ``checkpoint`` (through `DepthEstimator`).
 
@@ -310,16 +392,22 @@ def predict_depth(
       labels: path of a Cityscapes label-id PNG of the image; without it,
       segmenter: ``"espnetv2"`` (the bundled model) or ``"onnx:PATH"`` of a Cityscapes model.
       camera_height: metres above the road, for KITTI calibrations (they hold no plane).
+      plane: "camera" or "estimated" (from the labels; :func:`frame_plane`).
 
     Returns:
       {"depth": float32 [H, W] metres at the image's size (0 = invalid), "std": [H, W]
       uncertainty (std over latent samples), "embodied_depth": [H, W] the network's
       embodied-depth input resized to the image (nearest), "inputs": the model inputs,
-      "rgb": uint8 [H, W, 3], "config": the run's config}.
+      "rgb": uint8 [H, W, 3], "config": the run's config, "plane": the plane's description}.
     """
     # Every input is checked before the checkpoint is restored (seconds of compiling).
     frame = read_frame(
-        image, camera, labels=labels, segmenter=segmenter, camera_height=camera_height
+        image,
+        camera,
+        labels=labels,
+        segmenter=segmenter,
+        camera_height=camera_height,
+        plane=plane,
     )
     estimator = DepthEstimator.from_checkpoint(checkpoint, segmenter=segmenter, log=None)
     out = estimator.predict_frames([frame])[0]
@@ -330,6 +418,7 @@ def predict_depth(
         "inputs": out.inputs,
         "rgb": frame["rgb"],
         "config": estimator.config,
+        "plane": frame["plane"],
     }
 
 

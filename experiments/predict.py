@@ -1,8 +1,8 @@
 """Metric depth for your own images or video from a trained run.
 
 ``python -m experiments.predict --image PATH [--camera FILE] [--labels PNG | --segmenter
-espnetv2|onnx:PATH] --checkpoint DIR --out OUT [--batch-size N] [--preview out.mp4] [--npy]
-[--figure fig.png]``
+espnetv2|onnx:PATH] [--plane camera|estimated] --checkpoint DIR --out OUT [--batch-size N]
+[--preview out.mp4] [--npy] [--figure fig.png]``
 
 PATH is one image, a folder of images, a quoted glob (``'frames/*.png'``) or a video file
 (anything OpenCV's ``VideoCapture`` reads). For one image, OUT is the depth PNG; for more, OUT
@@ -22,6 +22,14 @@ level road. Labels are Cityscapes label ids (``--labels``, one image only), or c
 segmenter: the ESPNetv2 Cityscapes model that ships with the package (``espnetv2``, the
 default) or any Cityscapes ONNX model (``onnx:PATH``).
 
+``--plane estimated`` corrects that plane per frame from the frame's own labels
+(``ed_jax.embodied.plane_estimation``: the pitch from the road edges' vanishing point; the
+roll and height stay the camera's) and keeps the camera's plane where the estimate is not
+confident. Each frame's plane is written beside its depth as ``<stem>.json`` (one image:
+OUT with ``.json``): ``{"plane": "estimated", "pitch_deg", "roll_deg", "height_m",
+"fallback", "reason"}`` (``reason`` only for a fallback; the image's camera frame), and a
+last line says on how many frames it fell back.
+
 The model inputs are built as in training (``ed_jax.model_inputs``: the KB crop first for a
 run trained on KITTI Eigen, the image resized to the model's input size with K, the embodied
 depth and, for models with text, the caption and depth sentences computed there), and the
@@ -31,6 +39,7 @@ prediction is resized back to the input resolution (``ed_jax.predict.DepthEstima
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import sys
 import time
@@ -42,7 +51,14 @@ from ed_jax import cli
 from ed_jax.embodied.segmenter import read_label_png
 from ed_jax.errors import InputError, output_directory
 from ed_jax.frame_sources import frame_files, is_video, iter_frames, kitti_calibration_for
-from ed_jax.predict import DepthEstimator, camera_of, make_frame, save_figure, write_depth_png
+from ed_jax.predict import (
+    PREDICT_PLANES,
+    DepthEstimator,
+    camera_of,
+    make_frame,
+    save_figure,
+    write_depth_png,
+)
 from ed_jax.viz.preview_video import PreviewVideo
 
 
@@ -80,11 +96,11 @@ def predict_frames(args, log=print) -> dict:
             once["labels"] = read_label_png(args.labels)
         frame = make_frame(
             item.rgb, camera, labels=once.get("labels"), segmenter=args.segmenter,
-            camera_height=args.camera_height,
+            camera_height=args.camera_height, plane=args.plane,
         )  # fmt: skip
         return item.name, frame
 
-    done, skipped, pending = 0, [], []
+    done, skipped, pending, fallbacks = 0, [], [], 0
     # The first frame is checked (camera, labels, segmenter) before the checkpoint is restored.
     try:
         pending.append(prepare(first))
@@ -99,13 +115,18 @@ def predict_frames(args, log=print) -> dict:
     began = time.perf_counter()
 
     def flush():
-        nonlocal done
+        nonlocal done, fallbacks
         if not pending:
             return
         results = estimator.predict_frames([frame for _, frame in pending])
         for (name, frame), result in zip(pending, results, strict=True):
             path = out if single else out / f"{name}.png"
             write_depth_png(path, result.depth)
+            if args.plane == "estimated":
+                # Per frame: which plane its embodied depth came from, and why not the
+                # estimate where it fell back.
+                path.with_suffix(".json").write_text(json.dumps(frame["plane"], indent=1))
+                fallbacks += bool(frame["plane"]["fallback"])
             if args.npy:
                 np.save(path.with_suffix(".npy"), result.depth, allow_pickle=False)
             if preview is not None:
@@ -143,6 +164,7 @@ def predict_frames(args, log=print) -> dict:
         "seconds": seconds,
         "compile_seconds": estimator.compile_seconds,
         "out": str(out),
+        "plane_fallbacks": fallbacks if args.plane == "estimated" else None,
     }
 
 
@@ -156,6 +178,13 @@ def main(argv=None) -> int:
         "--segmenter",
         default="espnetv2",
         help="espnetv2 (the bundled ESPNetv2 Cityscapes model, default) or onnx:PATH",
+    )
+    parser.add_argument(
+        "--plane",
+        choices=PREDICT_PLANES,
+        default="camera",
+        help="camera: the camera's plane (default); estimated: per frame from its labels, "
+        "the camera's plane where not confident (writes <stem>.json with the plane)",
     )
     parser.add_argument("--checkpoint", required=True, help="training workdir")
     parser.add_argument("--out", required=True, help="depth PNG (one image) or output folder")
@@ -184,6 +213,11 @@ def main(argv=None) -> int:
         f"{result['frames']} frames, {len(result['skipped'])} skipped, "
         f"{result['frames'] / result['seconds']:.2f} frames/s"
     )
+    if result["plane_fallbacks"] is not None:
+        print(
+            f"estimated plane: {result['frames'] - result['plane_fallbacks']} frames, "
+            f"the camera's plane (fallback) on {result['plane_fallbacks']}"
+        )
     return 0
 
 

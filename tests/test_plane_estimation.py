@@ -100,3 +100,60 @@ def test_bad_inputs_name_the_argument():
         estimate_plane(labels, K[:2], *NOMINAL)
     with pytest.raises(ValueError, match="nominal_normal"):
         estimate_plane(labels, K, np.zeros(3), 1.65)
+
+
+def render_marked_road_image(pitch_deg, *, yaw_deg=0.0):
+    """RGB of ``render_straight_road``'s scene: grey road, light sidewalk, and three white
+    lane markings 10 cm wide at lateral −1.5, 0 and +1.5 m (what the image path reads)."""
+    labels, normal = render_straight_road(pitch_deg, yaw_deg=yaw_deg)
+    lateral_labels = [
+        render_straight_road(pitch_deg, yaw_deg=yaw_deg, half_width=0.05, centre=c)[0] == ROAD
+        for c in (-1.5, 0.0, 1.5)
+    ]
+    image = np.where(labels == ROAD, 90, 170).astype(np.uint8)
+    image[np.any(lateral_labels, axis=0)] = 250
+    return labels, np.repeat(image[..., None], 3, axis=2), normal
+
+
+@pytest.mark.parametrize("pitch_deg, yaw_deg", [(1.2, 0.0), (-0.9, 3.0)])
+def test_pitch_is_recovered_from_the_images_line_segments(pitch_deg, yaw_deg):
+    labels, image, true_normal = render_marked_road_image(pitch_deg, yaw_deg=yaw_deg)
+    estimate = estimate_plane(labels, K, *NOMINAL, image=image)
+    assert not estimate.fallback, estimate.reason
+    pitch, roll = pitch_roll_deg(estimate.normal)
+    assert pitch == pytest.approx(pitch_deg, abs=0.1)
+    assert abs(roll) < 0.1 and estimate.offset == 1.65
+    assert float(estimate.normal @ true_normal) > math.cos(math.radians(0.15))
+
+
+def test_an_image_without_lines_on_the_road_falls_back():
+    labels, _ = render_straight_road(0.5, half_width=30.0)  # road everywhere below the horizon
+    flat = np.full((*labels.shape, 3), 90, np.uint8)
+    estimate = estimate_plane(labels, K, *NOMINAL, image=flat)
+    assert estimate.fallback and "segments" in estimate.reason
+    np.testing.assert_allclose(estimate.normal, NOMINAL[0])
+
+
+def test_an_image_of_another_size_is_refused():
+    labels, _ = render_straight_road(0.0)
+    with pytest.raises(ValueError, match="image must be uint8"):
+        estimate_plane(labels, K, *NOMINAL, image=np.zeros((10, 10, 3), np.uint8))
+
+
+def test_the_road_regions_edges_are_those_of_opencvs_largest_component():
+    """The one-pass region (union-find over row runs) is OpenCV's largest 8-connected
+    component, ties included, on random masks of every density."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for density in (0.3, 0.5, 0.6, 0.7):
+        for _ in range(10):
+            road = rng.random((40, 60)) < density
+            _, components, stats, _ = cv2.connectedComponentsWithStats(road.astype(np.uint8), 8)
+            region = components == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            rows = np.nonzero(region.sum(1) >= 4)[0]
+            first = np.argmax(region[rows], 1)
+            last = 59 - np.argmax(region[rows, ::-1], 1)
+            left, right = road_edge_pixels(road)
+            np.testing.assert_array_equal(left, np.stack([rows, first], -1)[first > 0])
+            np.testing.assert_array_equal(right, np.stack([rows, last], -1)[last < 59])

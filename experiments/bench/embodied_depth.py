@@ -7,6 +7,11 @@ Uses the real KITTI sample frames and their ESPNetv2 label maps from ../shared w
 the whole pipeline for one frame and for a batch of 8, with each fill, the speed-up of the
 fast fill, the scene-stage accuracy of both fills on the frames, and the machine (cores,
 load average: the machine may be shared).
+
+``*_new_plane_every_frame_*`` time what a camera that moves pays per frame: the plane
+estimated from the frame's labels (``ed_jax.embodied.plane_estimation.estimate_plane``, timed
+alone as ``plane_estimation_ms``) and the whole pipeline with that plane, its surface cache
+cleared first (a new plane is never in the cache).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from ed_jax.embodied.fill import fill_holes
 from ed_jax.embodied.ground_extension import extend_frame, split_row
 from ed_jax.embodied.label_sets import group_codes
 from ed_jax.embodied.plane_choice import nominal_plane
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.embodied.segmenter import LabelFileSegmenter
 from ed_jax.embodied.stages import DEFAULT_GROUPS, embodied_depth_stages, surface_depth
 from experiments.bench.common import machine, median_ms
@@ -166,13 +172,28 @@ def main(argv=None) -> dict:
             lambda m=method: embodied_depth_stages(K, normal, offset, labels, fill=m),
             runs=args.runs if method == "fast" else max(5, args.runs // 3),
         )
-    stage_module._SURFACE_CACHE.clear()
-    result["pipeline_one_frame_fast_new_plane_every_frame_ms"] = median_ms(
-        lambda: (
-            stage_module._SURFACE_CACHE.clear(),
-            embodied_depth_stages(K, normal, offset, labels),
-        ),
-        runs=max(5, args.runs // 3),
+    result["plane_estimation_ms"] = median_ms(
+        lambda: estimate_plane(labels, K, normal, offset), runs=args.runs
+    )
+
+    def new_plane_every_frame(method):
+        """Estimate the frame's plane, then the whole pipeline with it (nothing cached)."""
+        estimate = estimate_plane(labels, K, normal, offset)
+        stage_module._SURFACE_CACHE.clear()
+        return embodied_depth_stages(K, estimate.normal, estimate.offset, labels, fill=method)
+
+    for method in ("fast", "telea"):
+        result[f"pipeline_one_frame_{method}_new_plane_every_frame_ms"] = median_ms(
+            lambda m=method: new_plane_every_frame(m),
+            runs=args.runs if method == "fast" else max(5, args.runs // 3),
+        )
+        result[f"pipeline_one_frame_{method}_new_plane_every_frame_cpu_ms"] = median_cpu_ms(
+            lambda m=method: new_plane_every_frame(m),
+            runs=args.runs if method == "fast" else max(5, args.runs // 3),
+        )
+    result["speedup_fast_vs_telea_new_plane_every_frame"] = (
+        result["pipeline_one_frame_telea_new_plane_every_frame_ms"]
+        / result["pipeline_one_frame_fast_new_plane_every_frame_ms"]
     )
     result["speedup_fast_vs_telea_one_frame"] = (
         result["pipeline_one_frame_telea_ms"] / result["pipeline_one_frame_fast_ms"]
