@@ -30,6 +30,15 @@ _PAD_HW = ((0, 0), (1, 1), (1, 1), (0, 0))  # 'SAME' zero padding of a 3x3 windo
 _LECUN_NORMAL = nnx.initializers.lecun_normal()  # nnx.Conv's default kernel initialiser
 
 
+def _conv_parameters(kernel_shape, use_bias, kernel_init, bias_init, rngs: nnx.Rngs):
+    """(kernel Param [kh, kw, C_in, C_out], bias Param [C_out] or nnx.data(None)), their random
+    keys drawn in nnx.Conv's order (kernel, then bias) so initial values are identical."""
+    kernel = nnx.Param(kernel_init(rngs.params(), kernel_shape))
+    if not use_bias:
+        return kernel, nnx.data(None)
+    return kernel, nnx.Param(bias_init(rngs.params(), (kernel_shape[-1],), jnp.float32))
+
+
 class PointwiseConv(nnx.Module):
     """1x1 convolution as a matmul over pixels: [B, H, W, C_in] → [B, H, W, C_out].
 
@@ -46,14 +55,9 @@ class PointwiseConv(nnx.Module):
         kernel_init=_LECUN_NORMAL,
         rngs: nnx.Rngs,
     ):
-        # Keys drawn in nnx.Conv's order (kernel, then bias), so initial values are identical.
-        self.kernel = nnx.Param(kernel_init(rngs.params(), (1, 1, in_channels, out_channels)))
-        if use_bias:
-            self.bias = nnx.Param(
-                nnx.initializers.zeros(rngs.params(), (out_channels,), jnp.float32)
-            )
-        else:
-            self.bias = nnx.data(None)
+        self.kernel, self.bias = _conv_parameters(
+            (1, 1, in_channels, out_channels), use_bias, kernel_init, nnx.initializers.zeros, rngs
+        )
 
     def __call__(self, x: jax.Array) -> jax.Array:
         *lead, channels = x.shape
@@ -120,12 +124,9 @@ class Conv3x3(nnx.Module):
         bias_init=nnx.initializers.zeros,
         rngs: nnx.Rngs,
     ):
-        # Keys drawn in nnx.Conv's order (kernel, then bias), so initial values are identical.
-        self.kernel = nnx.Param(kernel_init(rngs.params(), (3, 3, in_channels, out_channels)))
-        if use_bias:
-            self.bias = nnx.Param(bias_init(rngs.params(), (out_channels,), jnp.float32))
-        else:
-            self.bias = nnx.data(None)
+        self.kernel, self.bias = _conv_parameters(
+            (3, 3, in_channels, out_channels), use_bias, kernel_init, bias_init, rngs
+        )
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return conv3x3(x, self.kernel[...], None if self.bias is None else self.bias[...])
