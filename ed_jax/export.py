@@ -77,8 +77,15 @@ def read_sidecar(path: str | os.PathLike) -> dict:
 def _inference(workdir):
     """(fn(*inputs) -> depth, input specs [(name, shape, dtype)], sidecar dict) of a run."""
     run, state, config = load_trained(workdir)
-    model = merge_model(run.graphdef, state.params, state.rest)
     m = config.model
+    if m.text_encoder_trained:
+        # The exported signature takes a float feature [B, F]; a trained text encoder reads
+        # token ids, and its gather has not been checked through jax2onnx.
+        raise InputError(
+            f"run {str(workdir)!r} trains its text encoder (model.text_encoder="
+            f"{m.text_encoder!r}): export supports model.text_encoder='frozen' only"
+        )
+    model = merge_model(run.graphdef, state.params, state.rest)
     h, w = m.image_size
     specs = [("image", (BATCH, h, w, 3), "uint8"), ("embodied_depth", (BATCH, h, w), "float32")]
     if m.uses_text:

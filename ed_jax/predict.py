@@ -31,7 +31,6 @@ from ed_jax.experiment.trained import load_trained
 from ed_jax.geometry.kb_crop import KB_CROP_HW, uncrop_kb
 from ed_jax.model_inputs import model_inputs
 from ed_jax.text.featurizer import make_featurizer
-from ed_jax.text.text_features import encode_texts
 
 #: Where a frame's ground plane comes from: the camera (its file or calibration: for KITTI
 #: files the nominal mounting), or estimated from the frame's labels with the camera's plane
@@ -313,11 +312,9 @@ class DepthEstimator:
             "embodied_depth": np.stack([x["embodied_depth"] for x in inputs]),
         }
         if self.featurizer is not None:
-            arrays["text_feature"] = encode_texts(
-                self.featurizer.encoder,
-                self.featurizer.tokenizer,
-                [x["text"] for x in inputs],
-                batch_size=self.batch_size,
+            # Features of the frozen encoder, or token ids for a trained one.
+            arrays["text_feature"] = self.featurizer.encode(
+                [x["text"] for x in inputs], batch_size=self.batch_size
             )
         first = not self._compiled
         if first:

@@ -31,7 +31,6 @@ from ed_jax.eval.inference import Predictor
 from ed_jax.experiment.trained import load_trained, read_run_config
 from ed_jax.model_inputs import model_inputs
 from ed_jax.text.featurizer import make_featurizer
-from ed_jax.text.text_features import encode_texts
 
 #: Default DDAD split.
 DDAD_DEFAULT_SPLIT = "val"
@@ -112,9 +111,8 @@ def ddad_model_inputs(
         out["text"] = np.asarray(texts, dtype=str)
         # Encoded without the trainer's .npz cache: these texts come from a fresh
         # segmentation of each frame, so a cache would only add one file per batch.
-        out["text_feature"] = encode_texts(
-            featurizer.encoder, featurizer.tokenizer, texts, batch_size=text_batch_size or max(n, 1)
-        )
+        # Features of the frozen encoder, or token ids for a trained one.
+        out["text_feature"] = featurizer.encode(texts, batch_size=text_batch_size or max(n, 1))
     return out
 
 

@@ -186,7 +186,8 @@ class KittiSplit:
       depth_sources: [N] where each depth map came from ("annotated", "velodyne_raw",
         "velodyne_projected" or "none"; the builder's ``depth_source``).
       texts: [N] combined texts (None for models without text).
-      text_features: [N, F] float32 frozen-encoder features (None for models without text).
+      text_features: [N, F] float32 frozen-encoder features, or [N, T] int32 token ids for a
+        trained text encoder (``ModelConfig.text_encoder``); None for models without text.
       texts_flipped, text_features_flipped: the same for each example mirrored left-right
         (what a training flip shows; rows equal to the unflipped ones where the text does not
         change, e.g. depth sentences alone).
@@ -511,10 +512,11 @@ class KittiExamples:
         example = normalize_example({k: v for k, v in raw.items() if k not in self._skip})
         out = model_input(example, self.model_config)
         if self.split.text_features is not None:
-            out["text_feature"] = np.asarray(self.split.text_features[index], np.float32)
+            # Float features, or int32 token ids for a trained text encoder: kept as they are.
+            out["text_feature"] = np.asarray(self.split.text_features[index])
         if self.split.text_features_flipped is not None:
             flipped = self.split.text_features_flipped[index]
-            out["text_feature_flipped"] = np.asarray(flipped, np.float32)
+            out["text_feature_flipped"] = np.asarray(flipped)
         if self.full_depth:
             out["depth_full"] = np.asarray(example["depth"], np.float32)
         return out

@@ -103,7 +103,8 @@ class ExperimentConfig:
       name: preset name (recorded in config.json).
       model: network sizes and the Table 6 switches.
       data: data source.
-      text: text encoder used (frozen) to precompute one feature per example.
+      text: text encoder used (frozen) to precompute one feature per example; with a trained
+        text encoder (``model.text_encoder`` "finetune" or "embedding") only its tokenizer.
       optimizer: Adam, schedule, clip.
       loss: SiLog form and KL weights.
       batch_size: global batch (split over the devices of the data mesh).
@@ -150,6 +151,15 @@ class ExperimentConfig:
             raise InputError(
                 f"log_every and checkpoint_every must be >= 1, got {self.log_every} and "
                 f"{self.checkpoint_every}"
+            )
+        if self.model.text_encoder_trained and not self.text.random_weights:
+            # The trained encoders start from their own random initialisation; a checkpoint
+            # given here would be silently unused.
+            raise InputError(
+                f"text.weights {self.text.weights!r} cannot be used with model.text_encoder="
+                f"{self.model.text_encoder!r}: a trained text encoder starts from random "
+                "weights (loading a checkpoint into it is not supported); unset text.weights or "
+                "use model.text_encoder=frozen"
             )
         if self.loss.max_depth > self.model.max_depth:
             raise InputError(

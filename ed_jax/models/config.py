@@ -20,6 +20,8 @@ from ed_jax.errors import InputError
 NUM_LEVELS = 5
 #: Total downsampling factor between the input image and the latent grid.
 LATENT_STRIDE = 2 ** (NUM_LEVELS - 1)
+#: ``ModelConfig.text_encoder`` values: the frozen (cached) feature, or a trained encoder.
+TEXT_ENCODER_MODES = ("frozen", "finetune", "embedding")
 #: Downsampling factors of the decoder's skip connections, coarsest first (1/8 … 1).
 SKIP_SCALES = tuple(2**level for level in range(NUM_LEVELS - 2, -1, -1))
 
@@ -34,6 +36,18 @@ class ModelConfig:
         latent_dim: d, channels of the latent grid z [B, H/16, W/16, d] (paper: 128).
         text_feature_dim: size of the CLIP text feature fed to the text VAE (RN50: 1024).
         text_hidden_dims: hidden widths of the two text-VAE MLPs (paper: 512, 256).
+        text_encoder: what turns the text into the text VAE's input (issue 18 item 5):
+            "frozen" (the paper's): a cached feature [B, text_feature_dim] of a frozen
+            encoder (``text.*`` settings); "finetune": the ``tiny`` CLIP-style encoder
+            (``text_encoder`` submodule, output text_feature_dim) trained with the text
+            step; "embedding": a learned token embedding with masked mean pooling
+            (``text_embedding``, ``ed_jax.text.token_embedding``), width
+            text_embedding_dim. The two trainable ones read token ids int32 [B, 77]
+            (batch key ``text_feature``, see ``DepthModel.encode_text``) and belong to the
+            text step's parameter group.
+        text_vocab_size: token ids the trainable text encoders have rows for (default: the
+            bundled vocabulary's 778; 49408 for CLIP's); a larger tokenizer is refused.
+        text_embedding_dim: width of the pooled token embedding (text_encoder="embedding").
         max_depth: metres; output cap and divisor normalising the embodied depth input.
         min_depth: metres; output floor so predictions stay strictly positive (KITTI eval 1e-3).
         initial_depth: metres; the decoder's output bias starts at this depth everywhere.
@@ -88,6 +102,9 @@ class ModelConfig:
     latent_dim: int = 128
     text_feature_dim: int = 1024
     text_hidden_dims: tuple[int, ...] = (512, 256)
+    text_encoder: str = "frozen"
+    text_vocab_size: int = 778
+    text_embedding_dim: int = 256
     max_depth: float = 80.0
     min_depth: float = 1e-3
     initial_depth: float = 10.0
@@ -120,6 +137,12 @@ class ModelConfig:
         for name in ("latent_dim", "text_feature_dim", "fusion_dim", "fusion_heads"):
             _check_positive_int(name, getattr(self, name))
         for name in ("sampler_width", "sampler_blocks", "sampler_heads"):
+            _check_positive_int(name, getattr(self, name))
+        if self.text_encoder not in TEXT_ENCODER_MODES:
+            raise InputError(
+                f"text_encoder must be one of {TEXT_ENCODER_MODES}, got {self.text_encoder!r}"
+            )
+        for name in ("text_vocab_size", "text_embedding_dim"):
             _check_positive_int(name, getattr(self, name))
         for name in ("encoder_widths", "encoder_heads", "decoder_widths", "decoder_heads"):
             _check_levels(name, getattr(self, name))
@@ -184,6 +207,18 @@ class ModelConfig:
     def uses_text(self) -> bool:
         """Whether the model has a text VAE and a text branch (TD or DD on)."""
         return self.use_td or self.use_dd
+
+    @property
+    def text_encoder_trained(self) -> bool:
+        """Whether the text encoder is trained with the text step (it then reads token ids)."""
+        return self.uses_text and self.text_encoder != "frozen"
+
+    @property
+    def text_vae_input_dim(self) -> int:
+        """Size of the text VAE's input feature for the configured ``text_encoder``."""
+        return (
+            self.text_embedding_dim if self.text_encoder == "embedding" else self.text_feature_dim
+        )
 
     @property
     def has_embodied_prior(self) -> bool:

@@ -23,7 +23,14 @@ Ablation rows of the paper's Table 6 (``ModelConfig`` switches ESD, EFF, TD, DD)
 5. ESD + EFF + TD + DD — the full model; same parameters as row 4, the text now also holds the
    depth descriptions (the switch acts in the data pipeline: ``combine_text(use_depth=...)``).
 
-``parameter_group`` maps state paths to the optimiser groups "text" (text_vae), "image"
+The text VAE's input is set by ``ModelConfig.text_encoder``: a cached frozen-encoder feature
+("frozen", the paper's), or token ids through a text encoder trained with the text step
+("finetune": ``text_encoder``, the ``tiny`` CLIP-style transformer; "embedding":
+``text_embedding``, a pooled token embedding). Every method's ``text_feature`` argument is
+that input: float [B, F] features, or int token ids [B, T] for a trained encoder.
+
+``parameter_group`` maps state paths to the optimiser groups "text" (text_vae and a trained
+text encoder), "image"
 (rgb_encoder, depth_encoder, fusion, sampler) and "decoder" (decoder).
 """
 
@@ -47,10 +54,14 @@ from ed_jax.models.encoders import (
 from ed_jax.models.fusion import ConcatFusion, CrossModalityFusion
 from ed_jax.models.sampler import ConditionalSampler
 from ed_jax.models.text_vae import TextVAE, reparameterize
+from ed_jax.text.text_encoder import TextEncoder, text_encoder_config
+from ed_jax.text.token_embedding import PooledTokenEmbedding
 
 #: Top-level submodule name → optimiser group.
 PARAMETER_GROUPS = {
     "text_vae": "text",
+    "text_encoder": "text",
+    "text_embedding": "text",
     "rgb_encoder": "image",
     "depth_encoder": "image",
     "fusion": "image",
@@ -125,10 +136,22 @@ class DepthModel(nnx.Module):
         self.config = config
         c = config
         self.text_vae = (
-            TextVAE(c.text_feature_dim, c.text_hidden_dims, c.latent_dim, rngs=rngs)
+            TextVAE(c.text_vae_input_dim, c.text_hidden_dims, c.latent_dim, rngs=rngs)
             if c.uses_text
             else None
         )
+        # A trained text encoder (issue 18 item 5); None when the input is a cached feature.
+        text_encoder = text_embedding = None
+        if c.text_encoder_trained and c.text_encoder == "finetune":
+            encoder_config = text_encoder_config(
+                "tiny", vocab_size=c.text_vocab_size, output_dim=c.text_feature_dim
+            )
+            text_encoder = TextEncoder(encoder_config, rngs=rngs)
+        elif c.text_encoder_trained:
+            text_embedding = PooledTokenEmbedding(
+                c.text_vocab_size, c.text_embedding_dim, rngs=rngs
+            )
+        self.text_encoder, self.text_embedding = text_encoder, text_embedding
         blocks_heads = (c.encoder_blocks, c.encoder_heads, c.ffn_expansion)
         self.rgb_encoder = RestormerEncoder(3, c.encoder_widths, *blocks_heads, rngs=rngs)
         self.depth_encoder = (
@@ -195,16 +218,33 @@ class DepthModel(nnx.Module):
         Table 6 rows 1–3 have no text VAE; their latent is then z = eps~ (mu = 0, sigma = 1).
         """
         if self.text_vae is not None:
-            return self.text_vae(text_feature)
+            return self.encode_text(text_feature)
         zeros = jnp.zeros((batch_size, self.config.latent_dim), jnp.float32)
         return zeros, jnp.ones_like(zeros), zeros
 
     def encode_text(self, text_feature: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Text feature [B, F] → (mu [B, d], sigma [B, d], log_var [B, d])."""
+        """Text input → (mu [B, d], sigma [B, d], log_var [B, d]).
+
+        Args:
+            text_feature: float [B, F] cached features (``text_encoder="frozen"``) or int
+                token ids [B, T] (the trained encoders, "finetune" and "embedding").
+        """
         if self.text_vae is None:
             raise InputError(
                 "this model has no text VAE (use_td=False and use_dd=False, Table 6 rows 1-3)"
             )
+        mode = self.config.text_encoder
+        is_tokens = jnp.issubdtype(jnp.asarray(text_feature).dtype, jnp.integer)
+        if self.config.text_encoder_trained != is_tokens:
+            want = "int token ids [B, T]" if self.config.text_encoder_trained else "float [B, F]"
+            raise InputError(
+                f"text_feature must be {want} for text_encoder={mode!r}, got "
+                f"{jnp.asarray(text_feature).dtype} {tuple(jnp.shape(text_feature))}"
+            )
+        if self.text_encoder is not None:
+            text_feature = self.text_encoder(text_feature)  # [B, text_feature_dim], L2-normalised
+        elif self.text_embedding is not None:
+            text_feature = self.text_embedding(text_feature)  # [B, text_embedding_dim]
         return self.text_vae(text_feature)
 
     def text_branch(
@@ -216,7 +256,8 @@ class DepthModel(nnx.Module):
         """Depth from text alone: z = mu + eps·sigma with eps ~ N(0, I) on the 1/16 grid.
 
         Args:
-            text_feature: [B, F] CLIP text features.
+            text_feature: [B, F] CLIP text features, or int token ids [B, T] for a trained
+                text encoder (see ``encode_text``).
             key: PRNG key for eps; None decodes the posterior mean z = mu (eps = 0): what the
                 sentences alone say, with no sampling noise.
             embodied_depth: [B, H, W] metres at ``config.image_size`` (0 = invalid); required

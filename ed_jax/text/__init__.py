@@ -38,10 +38,12 @@ from ed_jax.text.text_features import (
     TextFeatureCache,
     build_text_encoder,
     cache_text_features,
+    cache_text_tokens,
     encode_texts,
     encoder_fingerprint,
     make_encode_fn,
 )
+from ed_jax.text.token_embedding import PooledTokenEmbedding
 from ed_jax.text.tokenizer import CONTEXT_LENGTH, ClipTokenizer, clean_text, load_tokenizer
 
 __all__ = [
@@ -55,6 +57,7 @@ __all__ = [
     "ClipTokenizer",
     "ObjectDepth",
     "ObjectRegion",
+    "PooledTokenEmbedding",
     "SceneCaptioner",
     "SceneText",
     "TextEncoder",
@@ -63,6 +66,7 @@ __all__ = [
     "TextFeatureCache",
     "build_text_encoder",
     "cache_text_features",
+    "cache_text_tokens",
     "class_name",
     "clean_text",
     "combine_text",

@@ -277,7 +277,10 @@ class TextFeatureCache:
                 file,
                 keys=np.asarray(self.keys, dtype=str),
                 texts=np.asarray(self.texts, dtype=str),
-                features=self.features.astype(np.float32),
+                # Token ids (trained encoders' cache, `cache_text_tokens`) stay integers.
+                features=self.features
+                if np.issubdtype(self.features.dtype, np.integer)
+                else self.features.astype(np.float32),
                 fingerprint=np.asarray(self.fingerprint),
             )
 
@@ -340,6 +343,49 @@ def cache_text_features(
         keys=np.asarray(list(keys), dtype=str),
         texts=np.asarray(list(texts), dtype=str),
         features=features,
+        fingerprint=fingerprint,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cache.save(path)
+    return cache
+
+
+def tokens_fingerprint(tokenizer: ClipTokenizer) -> str:
+    """What determines a text's token ids: the vocabulary and the context length."""
+    digest = hashlib.sha256(b"tokens")
+    digest.update(tokenizer.backend.to_str().encode())
+    digest.update(str(tokenizer.context_length).encode())
+    return digest.hexdigest()
+
+
+def cache_text_tokens(
+    path: str | pathlib.Path, keys: Sequence[str], texts: Sequence[str], tokenizer: ClipTokenizer
+) -> TextFeatureCache:
+    """Token ids [N, context_length] int32 of ``texts``, cached at ``path`` like features are.
+
+    A trained text encoder (``ModelConfig.text_encoder`` "finetune" or "embedding") runs in
+    the train step, so its features cannot be cached; the token ids it reads depend on the
+    tokenizer alone and are. The cache is a `TextFeatureCache` whose ``features`` are the ids.
+    """
+    if len(keys) != len(texts):
+        raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
+    fingerprint = tokens_fingerprint(tokenizer)
+    path = pathlib.Path(path)
+    if path.is_file():
+        try:
+            cache = TextFeatureCache.load(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            cache = None  # unreadable: rebuilt below
+        if cache is not None and (
+            cache.fingerprint == fingerprint
+            and list(cache.keys) == list(keys)
+            and list(cache.texts) == list(texts)
+        ):
+            return cache
+    cache = TextFeatureCache(
+        keys=np.asarray(list(keys), dtype=str),
+        texts=np.asarray(list(texts), dtype=str),
+        features=tokenizer.encode_batch(list(texts)).astype(np.int32),
         fingerprint=fingerprint,
     )
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,8 @@
 
 Alternating training (paper §4.2, WorDepth) updates two of three groups per step:
 
-- ``text``: the text VAE (updated by the text step only);
+- ``text``: the text VAE and, when one is trained (``ModelConfig.text_encoder`` "finetune" or
+  "embedding"), the text encoder (updated by the text step only);
 - ``image``: RGB encoder, depth encoder, fusion, conditional sampler (image step only);
 - ``decoder``: the shared depth decoder (both steps).
 
@@ -30,6 +31,7 @@ STEP_GROUPS: dict[str, tuple[str, ...]] = {
     "image": ("image", "decoder"),
 }
 
+_TEXT_MODULES = ("text_vae", "text_encoder", "text_embedding")
 _IMAGE_MODULES = ("rgb_encoder", "depth_encoder", "fusion", "sampler")
 
 
@@ -39,7 +41,7 @@ def default_parameter_group(path: tuple) -> str:
     Used when the model has no ``parameter_group`` method of its own.
     """
     head = str(path[0]) if path else ""
-    if head == "text_vae":
+    if head in _TEXT_MODULES:
         return "text"
     if head == "decoder":
         return "decoder"
