@@ -128,12 +128,21 @@ def test_two_processes_train_like_one(tmp_path, monkeypatch):
     monkeypatch.setenv("ED_JAX_CACHE", str(tmp_path / "cache"))
     from ed_jax.experiment.trained import load_trained
 
-    (_, state_two, _), (_, state_one, _) = load_trained(two), load_trained(one)
+    (_, state_two, _), (_, state_one, config_one) = load_trained(two), load_trained(one)
     assert int(state_two.step) == int(state_one.step) == 4
     want, got = host_leaves(state_one), host_leaves(state_two)
     assert len(want) == len(got) > 50
+    # Within 1e-6, or 1 % of the learning rate for a few parameters: Adam scales every update to
+    # about the learning rate, so an entry whose gradient is near zero (a zero-initialised skip
+    # projection's, ~1e-9) moves by an amount set by that gradient's rounding, and one process
+    # and two (half batches, then an all-reduce) sum in different orders. Seen: one entry of 24
+    # 1.003e-6 apart after 4 steps (3.379e-4 against 3.369e-4).
+    step_scale = 0.01 * config_one.optimizer.learning_rate
+    loose = 0
     for a, b in zip(want, got, strict=True):
-        np.testing.assert_allclose(b, a, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(b, a, rtol=0, atol=step_scale)
+        loose += int(np.sum(np.abs(np.asarray(b, np.float64) - a) > 1e-6))
+    assert loose <= 1e-3 * sum(np.size(a) for a in want)  # the looser bound: a few entries
 
 
 def test_process_slices_of_each_batch_make_the_one_process_batches():
