@@ -325,7 +325,18 @@ def cache_text_features(
     """
     if len(keys) != len(texts):
         raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
-    fingerprint = encoder_fingerprint(encoder, tokenizer)
+    return _load_or_build(
+        path,
+        keys,
+        texts,
+        encoder_fingerprint(encoder, tokenizer),
+        lambda: encode_texts(encoder, tokenizer, texts, batch_size=batch_size),
+    )
+
+
+def _load_or_build(path, keys, texts, fingerprint: str, compute) -> TextFeatureCache:
+    """The cache at ``path`` when it holds ``keys`` and ``texts`` under ``fingerprint``, else
+    ``compute()`` ([N, ...] per text) written there and returned."""
     path = pathlib.Path(path)
     if path.is_file():
         try:
@@ -338,11 +349,10 @@ def cache_text_features(
             and list(cache.texts) == list(texts)
         ):
             return cache
-    features = encode_texts(encoder, tokenizer, texts, batch_size=batch_size)
     cache = TextFeatureCache(
         keys=np.asarray(list(keys), dtype=str),
         texts=np.asarray(list(texts), dtype=str),
-        features=features,
+        features=compute(),
         fingerprint=fingerprint,
     )
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -369,25 +379,10 @@ def cache_text_tokens(
     """
     if len(keys) != len(texts):
         raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
-    fingerprint = tokens_fingerprint(tokenizer)
-    path = pathlib.Path(path)
-    if path.is_file():
-        try:
-            cache = TextFeatureCache.load(path)
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-            cache = None  # unreadable: rebuilt below
-        if cache is not None and (
-            cache.fingerprint == fingerprint
-            and list(cache.keys) == list(keys)
-            and list(cache.texts) == list(texts)
-        ):
-            return cache
-    cache = TextFeatureCache(
-        keys=np.asarray(list(keys), dtype=str),
-        texts=np.asarray(list(texts), dtype=str),
-        features=tokenizer.encode_batch(list(texts)).astype(np.int32),
-        fingerprint=fingerprint,
+    return _load_or_build(
+        path,
+        keys,
+        texts,
+        tokens_fingerprint(tokenizer),
+        lambda: tokenizer.encode_batch(list(texts)).astype(np.int32),
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cache.save(path)
-    return cache
