@@ -132,19 +132,26 @@ class Conv3x3(nnx.Module):
         return conv3x3(x, self.kernel[...], None if self.bias is None else self.bias[...])
 
 
-def conv3x3(x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None) -> jax.Array:
-    """:class:`Conv3x3`'s computation: x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO),
-    bias [C_out] or None → [B, H, W, C_out]."""
+def im2col_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """3x3 'SAME' convolution as one matmul over the nine taps stacked along the channels:
+    x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO) → [B, H, W, C_out]."""
     b, h, w, channels = x.shape
     out_channels = kernel.shape[-1]
-    if out_channels >= IM2COL_MIN_OUT_CHANNELS:
-        padded = jnp.pad(x, _PAD_HW)
-        # [B, H, W, 9·C_in], tap-major (i, j, c): the order of kernel.reshape(9·C_in, C_out).
-        patches = jnp.concatenate(
-            [padded[:, i : i + h, j : j + w, :] for i in range(3) for j in range(3)], axis=-1
-        )
-        out = patches.reshape(-1, 9 * channels) @ kernel.reshape(9 * channels, out_channels)
-        out = out.reshape(b, h, w, out_channels)
+    padded = jnp.pad(x, _PAD_HW)
+    # [B, H, W, 9·C_in], tap-major (i, j, c): the order of kernel.reshape(9·C_in, C_out).
+    patches = jnp.concatenate(
+        [padded[:, i : i + h, j : j + w, :] for i in range(3) for j in range(3)], axis=-1
+    )
+    out = patches.reshape(-1, 9 * channels) @ kernel.reshape(9 * channels, out_channels)
+    return out.reshape(b, h, w, out_channels)
+
+
+def conv3x3(x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None) -> jax.Array:
+    """:class:`Conv3x3`'s computation: x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO),
+    bias [C_out] or None → [B, H, W, C_out]; :func:`im2col_conv3x3` from
+    ``IM2COL_MIN_OUT_CHANNELS`` output channels on, ``conv_general_dilated`` below."""
+    if kernel.shape[-1] >= IM2COL_MIN_OUT_CHANNELS:
+        out = im2col_conv3x3(x, kernel)
     else:
         out = lax.conv_general_dilated(
             x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")

@@ -8,8 +8,8 @@ kinds, at the shapes the ``small`` preset runs them (96×320 images):
   ``ed_jax.models.convolutions.PointwiseConv`` uses;
 - ``depthwise``: grouped ``conv_general_dilated`` against the nine shifted multiply-adds of
   ``depthwise_conv3x3``;
-- ``dense3x3``: ``conv_general_dilated`` against im2col (``conv3x3`` takes im2col from
-  ``IM2COL_MIN_OUT_CHANNELS`` output channels on).
+- ``dense3x3``: ``conv_general_dilated`` against ``im2col_conv3x3`` (``conv3x3`` takes
+  im2col from ``IM2COL_MIN_OUT_CHANNELS`` output channels on).
 
 Each row also gives the largest relative difference of the gradients from the first form's.
 """
@@ -52,15 +52,6 @@ def _matmul_1x1(x, kernel):
     return (x.reshape(-1, c) @ kernel.reshape(c, -1)).reshape(b, h, w, -1)
 
 
-def _im2col(x, kernel):
-    saved = convolutions.IM2COL_MIN_OUT_CHANNELS
-    convolutions.IM2COL_MIN_OUT_CHANNELS = 1  # always the matmul path
-    try:
-        return convolutions.conv3x3(x, kernel)
-    finally:
-        convolutions.IM2COL_MIN_OUT_CHANNELS = saved
-
-
 def _time_forms(forms: dict, x, kernel, runs: int) -> dict:
     row, reference = {}, None
     for name, fn in forms.items():
@@ -100,7 +91,7 @@ def main(argv=None) -> int:
         row = _time_forms(forms, normal((b, h, w, c), 0), normal((3, 3, 1, c), 1), args.runs)
         out["depthwise"].append({"shape": [b, h, w, c], **row})
     for h, w, c, o in DENSE_SHAPES:
-        forms = {"conv_general_dilated": _xla_conv, "im2col": _im2col}
+        forms = {"conv_general_dilated": _xla_conv, "im2col": convolutions.im2col_conv3x3}
         kernel = 0.1 * normal((3, 3, c, o), 1)
         row = _time_forms(forms, normal((b, h, w, c), 0), kernel, args.runs)
         out["dense3x3"].append({"shape": [b, h, w, c, o], **row})
