@@ -105,6 +105,12 @@ def read_frame(
     )
 
 
+def check_plane(plane: str) -> None:
+    """InputError unless ``plane`` is one of `PREDICT_PLANES` (checked before any work)."""
+    if plane not in PREDICT_PLANES:
+        raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+
+
 def frame_plane(plane: str, labels, K, normal, offset) -> tuple[np.ndarray, float, dict]:
     """The ground plane of one frame: the camera's, or estimated from its labels.
 
@@ -119,8 +125,7 @@ def frame_plane(plane: str, labels, K, normal, offset) -> tuple[np.ndarray, floa
       ``plane``, ``pitch_deg``, ``roll_deg``, ``height_m`` (the image's camera frame) and, for
       ``estimated``, ``fallback`` and (when it fell back) ``reason``.
     """
-    if plane not in PREDICT_PLANES:
-        raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+    check_plane(plane)
     if plane == "camera":
         summary = plane_description(normal, offset)
         description = {
@@ -160,8 +165,7 @@ def make_frame(
       "plane_offset": metres, "labels": uint8 [H, W] Cityscapes ids, "plane": the plane's
       JSON-ready description (:func:`frame_plane`)}.
     """
-    if plane not in PREDICT_PLANES:
-        raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+    check_plane(plane)
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise InputError(f"rgb must be uint8 [H, W, 3], got {rgb.dtype} {rgb.shape}")
@@ -260,8 +264,7 @@ class DepthEstimator:
     ):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise InputError(f"batch_size must be an int >= 1, got {batch_size!r}")
-        if plane not in PREDICT_PLANES:
-            raise InputError(f"plane must be one of {PREDICT_PLANES}, got {plane!r}")
+        check_plane(plane)
         self.plane = plane
         self.run, self.state, self.config = run, state, config
         self.segmenter = segmenter
