@@ -52,7 +52,6 @@ BATCH_SIZE = 2
 #: two errors add up, so 2e-5 for both; the rewrite itself is held to 1e-5 against XLA's own
 #: convolutions in tests/test_models_convolutions.py.
 GRADIENT_RTOL = 2e-5
-ONEDNN_RTOL = 2e-5
 LOSS_CONFIG = LossConfig()
 OPTIMIZER_CONFIG = train_state.OptimizerConfig()
 LEARNING_RATE = functools.partial(
@@ -165,8 +164,7 @@ def test_losses_and_gradients_match_jax(setup, jax_reference, kind, onednn):
     assert set(jax_grads) == set(trained)
     errors = relative_errors(torch_grads, jax_grads)
     worst = max(errors, key=errors.get)
-    rtol = ONEDNN_RTOL if onednn else GRADIENT_RTOL
-    assert errors[worst] <= rtol, f"{worst}: {errors[worst]:.2e}"
+    assert errors[worst] <= GRADIENT_RTOL, f"{worst}: {errors[worst]:.2e}"
     # The groups a step does not train get no gradient in torch either.
     assert all(not np.any(torch_grads[n]) for n in params0 if n not in jax_grads)
 
