@@ -323,8 +323,6 @@ def cache_text_features(
     Returns:
         The cache (also written to `path` when rebuilt).
     """
-    if len(keys) != len(texts):
-        raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
     return _load_or_build(
         path,
         keys,
@@ -337,6 +335,8 @@ def cache_text_features(
 def _load_or_build(path, keys, texts, fingerprint: str, compute) -> TextFeatureCache:
     """The cache at ``path`` when it holds ``keys`` and ``texts`` under ``fingerprint``, else
     ``compute()`` ([N, ...] per text) written there and returned."""
+    if len(keys) != len(texts):
+        raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
     path = pathlib.Path(path)
     if path.is_file():
         try:
@@ -377,8 +377,6 @@ def cache_text_tokens(
     the train step, so its features cannot be cached; the token ids it reads depend on the
     tokenizer alone and are. The cache is a `TextFeatureCache` whose ``features`` are the ids.
     """
-    if len(keys) != len(texts):
-        raise InputError(f"keys and texts must align, got {len(keys)} keys and {len(texts)} texts")
     return _load_or_build(
         path,
         keys,
