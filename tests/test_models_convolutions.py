@@ -1,9 +1,13 @@
 """The network's convolutions against XLA's own: same parameters, same values, same gradients.
 
 `ed_jax.models.convolutions` rewrites the 1x1, depthwise 3x3 and dense 3x3 convolutions for
-speed (a matmul, shifted multiply-adds, im2col). Every rewrite must keep the numbers:
-outputs and gradients equal ``lax.conv_general_dilated``'s within 1e-5 relative, and the
-whole model's gradients equal those of the model built on the reference convolutions.
+speed (a matmul, shifted multiply-adds with a native kernel gradient on one CPU device, im2col).
+Every rewrite must keep the numbers: outputs and gradients equal ``lax.conv_general_dilated``'s
+within 1e-5 relative, and the whole model's gradients equal those of the model built on the
+reference convolutions.
+
+The test process has 4 host devices (conftest), where ``depthwise_kernel_grad.usable`` is False;
+the ``native_kernel_grad`` fixture turns the native path on so that both paths are tested.
 """
 
 import contextlib
@@ -15,12 +19,18 @@ import pytest
 from flax import nnx
 from jax import lax
 
-from ed_jax.models import convolutions, model_config
+from ed_jax.models import convolutions, depthwise_kernel_grad, model_config
 from ed_jax.models.convolutions import Conv3x3, DepthwiseConv3x3, PointwiseConv
 from ed_jax.train.model_init import init_model
 
 RNG = np.random.default_rng(0)
 NHWC = ("NHWC", "HWIO", "NHWC")
+
+
+@pytest.fixture
+def native_kernel_grad(monkeypatch):
+    """depthwise_conv3x3 takes the native kernel gradient in this 4-device process."""
+    monkeypatch.setattr(depthwise_kernel_grad, "usable", lambda x: True)
 
 
 def _reference_conv(x, kernel, bias=None, groups=1):
@@ -78,6 +88,52 @@ def test_pointwise_conv_has_nnx_convs_parameters_values_and_gradients(use_bias):
     _assert_matches(ours, _reference_conv, x, params)
 
 
+@pytest.mark.parametrize("shape", [(2, 5, 7, 3), (1, 1, 1, 4), (3, 2, 9, 17), (1, 6, 1, 8)])
+def test_native_kernel_grad_equals_the_float64_sum_of_shifted_products(shape):
+    rng = np.random.default_rng(sum(shape))
+    x = rng.normal(size=shape).astype(np.float32)
+    g = rng.normal(size=shape).astype(np.float32)
+    out = np.full((3, 3, shape[-1]), np.nan, np.float32)
+    depthwise_kernel_grad.kernel_grad(x, g, out)
+    _, h, w, _ = shape
+    padded = np.pad(x.astype(np.float64), ((0, 0), (1, 1), (1, 1), (0, 0)))
+    expected = np.stack(
+        [
+            np.stack([(padded[:, i : i + h, j : j + w] * g).sum((0, 1, 2)) for j in range(3)])
+            for i in range(3)
+        ]
+    )
+    np.testing.assert_allclose(out, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+
+
+def test_native_kernel_grad_is_only_used_on_one_cpu_device_in_float32(monkeypatch):
+    x = jnp.zeros((1, 4, 4, 2), jnp.float32)
+    assert jax.device_count() == 4 and not depthwise_kernel_grad.usable(x)  # would gather
+    monkeypatch.setattr(jax, "device_count", lambda: 1)
+    assert depthwise_kernel_grad.usable(x)
+    assert not depthwise_kernel_grad.usable(x.astype(jnp.bfloat16))
+    monkeypatch.setenv(depthwise_kernel_grad.ENV_SWITCH, "0")
+    assert not depthwise_kernel_grad.usable(x)
+
+
+def test_native_kernel_grad_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match=r"x shape \(1, 4, 4, 2\) and g shape \(1, 4, 4, 3\)"):
+        depthwise_kernel_grad.depthwise_kernel_grad(
+            jnp.zeros((1, 4, 4, 2)), jnp.zeros((1, 4, 4, 3))
+        )
+
+
+def test_depthwise_native_gradient_equals_the_grouped_convolutions(native_kernel_grad):
+    rng = np.random.default_rng(7)
+    x = jnp.asarray(rng.normal(size=(3, 6, 9, 7)), jnp.float32)
+    kernel = jnp.asarray(rng.normal(size=(3, 3, 1, 7)), jnp.float32)
+    ours = jax.jit(lambda x, k: convolutions.depthwise_conv3x3(x, k[:, :, 0, :]))
+    _assert_matches(ours, lambda x, k: _reference_conv(x, k, groups=7), x, (kernel,))
+    # The gradient really ran through the custom call, not XLA's fallback.
+    hlo = jax.jit(jax.grad(lambda x, k: jnp.sum(ours(x, k) ** 2), argnums=1)).lower(x, kernel)
+    assert depthwise_kernel_grad.TARGET in hlo.as_text()
+
+
 def test_depthwise_shifted_form_equals_the_grouped_convolution_and_its_gradients():
     conv = DepthwiseConv3x3(7, rngs=nnx.Rngs(1))
     x = jnp.asarray(RNG.normal(size=(3, 6, 9, 7)), jnp.float32)
@@ -124,18 +180,22 @@ def _reference_convolutions(monkeypatch):
         yield
 
 
-def test_whole_model_gradients_equal_those_on_xlas_convolutions(monkeypatch):
+@pytest.mark.parametrize("native", [False, True], ids=["xla_kernel_grad", "native_kernel_grad"])
+def test_whole_model_gradients_equal_those_on_xlas_convolutions(monkeypatch, native):
     # small's widths (every convolution path: im2col and not, skips, gate, sampler) at a
     # quarter of its image size, for compile time.
     config = model_config("small", image_size=(48, 80))
     h, w = config.image_size
     model = init_model(config, 0)
     graphdef, params, rest = nnx.split(model, nnx.Param, ...)
-    rgb = jnp.asarray(RNG.uniform(size=(2, h, w, 3)), jnp.float32)
-    prior = jnp.asarray(RNG.uniform(2, 60, size=(2, h, w)), jnp.float32)
-    text = jnp.asarray(RNG.normal(size=(2, config.text_feature_dim)), jnp.float32)
-    target = jnp.asarray(RNG.uniform(2, 60, size=(2, h, w)), jnp.float32)
+    rng = np.random.default_rng(0)  # the same inputs for both kernel-gradient paths
+    rgb = jnp.asarray(rng.uniform(size=(2, h, w, 3)), jnp.float32)
+    prior = jnp.asarray(rng.uniform(2, 60, size=(2, h, w)), jnp.float32)
+    text = jnp.asarray(rng.normal(size=(2, config.text_feature_dim)), jnp.float32)
+    target = jnp.asarray(rng.uniform(2, 60, size=(2, h, w)), jnp.float32)
     key = jax.random.key(0)
+    if native:
+        monkeypatch.setattr(depthwise_kernel_grad, "usable", lambda x: True)
 
     def loss(params):
         model = nnx.merge(graphdef, params, rest)

@@ -39,6 +39,10 @@ def _env(cache_dir, **extra) -> dict:
         ED_JAX_CACHE=str(cache_dir),
         JAX_PLATFORMS="cpu",
         XLA_FLAGS="--xla_force_host_platform_device_count=1",  # one device per process
+        # The one-process run has one device, where the depthwise kernel gradient would come
+        # from the native kernel (other rounding than XLA's, which the two-process run uses):
+        # the same kernels on both sides, so that the test compares the distribution only.
+        ED_JAX_NATIVE_KERNELS="0",
         PYTHONPATH=os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
         **extra,
     )

@@ -12,7 +12,9 @@ process; numbers in docs/results.md):
   written as a matmul over the flattened pixels ([4, 24, 80, 24] → 126 channels: 5.8 ms
   against 1.5 ms): XLA transposes both operands of the kernel gradient first;
 - a grouped (depthwise) ``conv_general_dilated`` is 15-25x slower than nine shifted
-  multiply-adds;
+  multiply-adds; their kernel gradient, which XLA computes from nine materialised shifted copies
+  of the input, comes from a native kernel on one CPU device
+  (``ed_jax/models/depthwise_kernel_grad.py``): forward + backward 1.6-2.8x faster again;
 - a dense 3x3 convolution with at least 8 output channels as one matmul over the nine taps
   stacked along the channels (im2col) is, alone, between 0.8x and 1.3x the speed of
   ``conv_general_dilated``, but makes both train steps 2-4 % faster; with fewer output
@@ -25,6 +27,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 from jax import lax
+
+from ed_jax.models import depthwise_kernel_grad
 
 _PAD_HW = ((0, 0), (1, 1), (1, 1), (0, 0))  # 'SAME' zero padding of a 3x3 window, NHWC
 _LECUN_NORMAL = nnx.initializers.lecun_normal()  # nnx.Conv's default kernel initialiser
@@ -68,10 +72,45 @@ class PointwiseConv(nnx.Module):
         return out.reshape(*lead, kernel.shape[-1])
 
 
+def _depthwise_taps(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """3x3 depthwise 'SAME' cross-correlation as nine shifted multiply-adds (XLA fuses them into
+    one loop over the padded input): x [B, H, W, C], kernel [3, 3, C] → [B, H, W, C]."""
+    _, h, w, _ = x.shape
+    padded = jnp.pad(x, _PAD_HW)  # [B, H+2, W+2, C]
+    out = jnp.zeros_like(x)
+    for i in range(3):
+        for j in range(3):
+            out = out + padded[:, i : i + h, j : j + w, :] * kernel[i, j]
+    return out
+
+
+@jax.custom_vjp
+def _depthwise_native_grad(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """:func:`_depthwise_taps` whose kernel gradient comes from the native CPU kernel."""
+    return _depthwise_taps(x, kernel)
+
+
+def _depthwise_native_grad_forward(x, kernel):
+    return _depthwise_taps(x, kernel), (x, kernel)
+
+
+def _depthwise_native_grad_backward(residuals, g):
+    x, kernel = residuals
+    # The input gradient is the correlation of g with the flipped kernel (one fused loop, as
+    # the forward pass); the kernel gradient reads x and g once in native code.
+    return _depthwise_taps(g, kernel[::-1, ::-1]), depthwise_kernel_grad.depthwise_kernel_grad(x, g)
+
+
+_depthwise_native_grad.defvjp(_depthwise_native_grad_forward, _depthwise_native_grad_backward)
+
+
 def depthwise_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
-    """3x3 depthwise cross-correlation with zero 'SAME' padding, no bias, as nine shifted
-    multiply-adds (JAX differentiates it; a hand-written backward pass that re-reads the input
-    per tap measured 2-3 % slower in both train steps).
+    """3x3 depthwise cross-correlation with zero 'SAME' padding, no bias.
+
+    Nine shifted multiply-adds. JAX differentiates them, except on one CPU device, where the
+    kernel gradient comes from ``ed_jax.models.depthwise_kernel_grad`` (XLA would keep nine
+    shifted copies of x for it; the native kernel reads x once). Same numbers either way,
+    within float32 rounding.
 
     Args:
         x: [B, H, W, C].
@@ -80,13 +119,9 @@ def depthwise_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
     Returns:
         [B, H, W, C].
     """
-    _, h, w, _ = x.shape
-    padded = jnp.pad(x, _PAD_HW)  # [B, H+2, W+2, C]
-    out = jnp.zeros_like(x)
-    for i in range(3):
-        for j in range(3):
-            out = out + padded[:, i : i + h, j : j + w, :] * kernel[i, j]
-    return out
+    if depthwise_kernel_grad.usable(x):
+        return _depthwise_native_grad(x, kernel)
+    return _depthwise_taps(x, kernel)
 
 
 class DepthwiseConv3x3(nnx.Module):

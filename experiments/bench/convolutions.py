@@ -7,7 +7,9 @@ kinds, at the shapes the ``small`` preset runs them (96×320 images):
 - ``pointwise``: 1x1 as ``conv_general_dilated`` against the matmul over pixels that
   ``ed_jax.models.convolutions.PointwiseConv`` uses;
 - ``depthwise``: grouped ``conv_general_dilated`` against the nine shifted multiply-adds of
-  ``depthwise_conv3x3``;
+  ``depthwise_conv3x3``, differentiated by XLA (``shifted_multiply_adds``) and with the native
+  kernel gradient of ``ed_jax.models.depthwise_kernel_grad`` (``native_kernel_grad``, where
+  it is usable: one CPU device);
 - ``dense3x3``: ``conv_general_dilated`` against ``im2col_conv3x3`` (``conv3x3`` takes
   im2col from ``IM2COL_MIN_OUT_CHANNELS`` output channels on).
 
@@ -24,7 +26,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from ed_jax import cli
-from ed_jax.models import convolutions
+from ed_jax.models import convolutions, depthwise_kernel_grad
 from experiments.bench.common import machine, median_ms
 
 _NHWC = ("NHWC", "HWIO", "NHWC")
@@ -86,9 +88,11 @@ def main(argv=None) -> int:
     for h, w, c in DEPTHWISE_SHAPES:
         forms = {
             "grouped_conv_general_dilated": lambda x, k: _xla_conv(x, k, groups=x.shape[-1]),
-            "shifted_multiply_adds": lambda x, k: convolutions.depthwise_conv3x3(x, k[:, :, 0]),
+            "shifted_multiply_adds": lambda x, k: convolutions._depthwise_taps(x, k[:, :, 0]),
         }
-        row = _time_forms(forms, normal((b, h, w, c), 0), normal((3, 3, 1, c), 1), args.runs)
+        if depthwise_kernel_grad.usable(x := normal((b, h, w, c), 0)):
+            forms["native_kernel_grad"] = lambda x, k: convolutions.depthwise_conv3x3(x, k[:, :, 0])
+        row = _time_forms(forms, x, normal((3, 3, 1, c), 1), args.runs)
         out["depthwise"].append({"shape": [b, h, w, c], **row})
     for h, w, c, o in DENSE_SHAPES:
         forms = {"conv_general_dilated": _xla_conv, "im2col": convolutions.im2col_conv3x3}
