@@ -43,7 +43,7 @@ ENV_SWITCH = "ED_JAX_NATIVE_KERNELS"
 # XLA FFI C API (xla/ffi/api/c_api.h) constants and byte offsets the handler reads.
 _EXTENSION_METADATA = 1  # XLA_FFI_Extension_Metadata
 _STAGE_EXECUTE = 3  # XLA_FFI_ExecutionStage_EXECUTE
-_FRAME_WORDS = 16  # XLA_FFI_CallFrame is 15 words + the future pointer
+_FRAME_WORDS = 15  # XLA_FFI_CallFrame up to rets.rets (attrs and the future pointer follow)
 _FRAME_EXTENSION, _FRAME_API, _FRAME_STAGE = 1, 2, 4  # word indices in XLA_FFI_CallFrame
 _FRAME_ARGS, _FRAME_RETS = 9, 14  # args.args and rets.rets (void**)
 _API_VERSION_OFFSET = 32  # XLA_FFI_Api.api_version.major_version (then minor_version)
@@ -159,6 +159,8 @@ def depthwise_kernel_grad(x: jax.Array, g: jax.Array) -> jax.Array:
     Call it only where :func:`usable` holds."""
     if x.shape != g.shape:
         raise ValueError(f"x shape {x.shape} and g shape {g.shape} must be equal")
+    if x.ndim != 4 or x.dtype != jnp.float32 or g.dtype != jnp.float32:
+        raise ValueError(f"x and g must be float32 [B, H, W, C], got {x.dtype} {x.shape}")
     if not _registered():
         raise RuntimeError(f"this jaxlib refused the FFI target {TARGET}; see usable()")
     result = jax.ShapeDtypeStruct((3, 3, x.shape[-1]), jnp.float32)
