@@ -116,7 +116,7 @@ def test_native_kernel_grad_is_only_used_on_one_cpu_device_in_float32(monkeypatc
     assert not depthwise_kernel_grad.usable(x)
 
 
-def test_native_kernel_grad_rejects_mismatched_shapes():
+def test_native_kernel_grad_rejects_operands_it_cannot_read():
     with pytest.raises(ValueError, match=r"x shape \(1, 4, 4, 2\) and g shape \(1, 4, 4, 3\)"):
         depthwise_kernel_grad.depthwise_kernel_grad(
             jnp.zeros((1, 4, 4, 2)), jnp.zeros((1, 4, 4, 3))
