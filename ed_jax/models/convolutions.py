@@ -132,7 +132,7 @@ class DepthwiseConv3x3(nnx.Module):
     """
 
     def __init__(self, channels: int, *, rngs: nnx.Rngs):
-        self.kernel = nnx.Param(nnx.initializers.lecun_normal()(rngs.params(), (3, 3, 1, channels)))
+        self.kernel = nnx.Param(_LECUN_NORMAL(rngs.params(), (3, 3, 1, channels)))
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return depthwise_conv3x3(x, self.kernel[:, :, 0, :])

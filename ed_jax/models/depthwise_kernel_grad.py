@@ -97,16 +97,17 @@ def kernel_grad(x: np.ndarray, g: np.ndarray, out: np.ndarray) -> None:
     out[:] = total
 
 
-@numba.cfunc(types.voidptr(types.voidptr), cache=True)
 def _handler(call_frame):
-    """XLA FFI handler: XLA_FFI_Error* (XLA_FFI_CallFrame*); NULL means success."""
+    """XLA FFI handler, compiled to a C function by :func:`_registered`:
+    XLA_FFI_Error* (XLA_FFI_CallFrame*); NULL means success."""
     frame = numba.carray(call_frame, (_FRAME_WORDS,), np.int64)
     extension = frame[_FRAME_EXTENSION]
     if extension != 0:
         # XLA asks for the handler's metadata once, at registration: answer with the API
         # version of the framework that asks, and no traits.
-        if _words(extension, 4)[1] & 0xFFFFFFFF == _EXTENSION_METADATA:
-            metadata = _words(extension, 4)[3]
+        base = _words(extension, 4)  # XLA_FFI_Extension_Base, then the metadata pointer
+        if base[1] & 0xFFFFFFFF == _EXTENSION_METADATA:
+            metadata = base[3]
             api = frame[_FRAME_API]
             ours = numba.carray(_pointer(metadata + _METADATA_VERSION_OFFSET), (2,), np.int32)
             theirs = numba.carray(_pointer(api + _API_VERSION_OFFSET), (2,), np.int32)
@@ -129,11 +130,14 @@ def _handler(call_frame):
 
 @functools.cache
 def _registered() -> bool:
-    """Register the FFI target once per process; False where this jaxlib refuses it."""
+    """Compile :func:`_handler` (numba's disk cache makes that a load after the first time) and
+    register it as the FFI target, once per process, on first use rather than at import (a
+    cold compile takes seconds); False where this jaxlib refuses it."""
+    handler = numba.cfunc(types.voidptr(types.voidptr), cache=True)(_handler)
     new_capsule = ctypes.pythonapi.PyCapsule_New
     new_capsule.restype = ctypes.py_object
     new_capsule.argtypes = (ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p)
-    capsule = new_capsule(_handler.address, b"xla._CUSTOM_CALL_TARGET", None)
+    capsule = new_capsule(handler.address, b"xla._CUSTOM_CALL_TARGET", None)
     try:
         jax.ffi.register_ffi_target(TARGET, capsule, platform="cpu")
     except Exception:  # an incompatible jaxlib: XLA's own computation is always correct
