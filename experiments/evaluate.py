@@ -35,7 +35,8 @@ true labels (``ed_jax.eval.per_class``): ``"per_class"`` and ``"embodied_prior_p
 absent from the split) and ``"per_class_images"`` (images holding each class). Synthetic
 results also hold ``"uncertainty"`` (AUSE and AURG of the latent-sample std for abs_rel and
 rmse; ``ed_jax.eval.sparsification``, docs/uncertainty.md) and, for models with text,
-``"text_branch"`` (the metrics of the depth decoded from the text's posterior mean alone).
+``"text_branch"`` (the metrics of the depth decoded from the text's posterior mean alone) and
+``"text_swapped"`` (the model's metrics when each example reads the next example's text).
 
 Real KITTI frames with LiDAR (raw and object layouts under ROOT, as ``embodied_eval`` finds
 them)::
@@ -229,6 +230,12 @@ def main(argv=None) -> int:
             print(
                 f"{split} text branch alone (z = mu): abs_rel {text['abs_rel']:.4f} rmse "
                 f"{text['rmse']:.3f} d1 {text['d1']:.4f}"
+            )
+        if "text_swapped" in result:
+            swapped = result["text_swapped"]
+            print(
+                f"{split} with each example given the next one's text: abs_rel "
+                f"{swapped['abs_rel']:.4f} rmse {swapped['rmse']:.3f} d1 {swapped['d1']:.4f}"
             )
         if "uncertainty" in result:
             u = result["uncertainty"]

@@ -70,6 +70,10 @@ def test_synthetic_evaluation_has_the_prior_row_and_per_class(trained, tmp_path)
     assert result["uncertainty"]["num_images"] == config.data.num_eval
     assert set(result["text_branch"]) == set(METRIC_NAMES)
     assert result["text_branch"]["abs_rel"] != pytest.approx(result["metrics"]["abs_rel"])
+    # The image branch given each example the next one's text: the same images, other
+    # sentences, so the scores move (the sampler reads the text's mu and sigma).
+    assert set(result["text_swapped"]) == set(METRIC_NAMES)
+    assert result["text_swapped"] != pytest.approx(result["metrics"], rel=1e-9)
 
 
 @pytest.mark.slow

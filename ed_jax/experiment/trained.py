@@ -83,7 +83,10 @@ def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray
       ``"uncertainty"``: AUSE and AURG of the latent-sample std (``config.uncertainty_samples``
       samples, key ``seed + 1`` as in the figures) for abs_rel and rmse
       (``ed_jax.eval.sparsification``); and, for models with a text VAE, ``"text_branch"``:
-      the metrics of the depth decoded from the text's posterior mean alone (z = mu).
+      the metrics of the depth decoded from the text's posterior mean alone (z = mu), and
+      ``"text_swapped"``: the image branch's metrics when every example reads the text
+      feature of the next example of the split (a cyclic shift by one). Close to
+      ``metrics``, it says the image branch barely reads its sentences.
     """
     config = run.config
     protocol = get_protocol(config.data.eval_protocol)
@@ -100,4 +103,10 @@ def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray
             state, arrays["text_feature"], None, arrays.get("embodied_depth")
         )
         out["text_branch"] = evaluate_batch(protocol, text_depth, arrays["depth"]).result()
+        if len(arrays["text_feature"]) > 1:
+            # Another example's sentences, still from the same distribution (a zero or random
+            # feature would measure a feature the model never saw instead).
+            swapped = dict(arrays, text_feature=np.roll(arrays["text_feature"], 1, axis=0))
+            swapped_depth = predictor.image_depth(state, swapped)
+            out["text_swapped"] = evaluate_batch(protocol, swapped_depth, arrays["depth"]).result()
     return out
