@@ -2,7 +2,7 @@
 
 ``experiments.bench.train --peer torch`` compares step times with
 ``experiments/bench/torch_peer.py``; the comparison is fair only if the peer trains the same
-model. On the real ``small`` model (its 2,007,022 parameters, at a 64×128 input and batch 2 to
+model. On the real ``small`` model (its 2,006,948 parameters, at a 64×128 input and batch 2 to
 keep the JAX compiles short; every parameter shape is independent of the input size), from
 the same parameters, batch and text-step noise:
 
@@ -133,7 +133,19 @@ def test_parameter_counts_per_group_match(setup):
     _, state, _, params0, _ = setup
     counts = torch_peer.parameter_counts(make_peer(params0).model)
     assert counts == train_state.parameter_counts(state)
-    assert sum(counts.values()) == 2_007_022  # the small preset (ed_jax.models.config)
+    assert sum(counts.values()) == 2_006_948  # the small preset (ed_jax.models.config)
+
+
+def test_the_peer_ports_the_embodied_prior_and_its_gate_too():
+    config = model_config("small", image_size=(64, 128), embodied_prior=True, prior_gate=True)
+    state = train_state.create_train_state(
+        init_model(config, 0), train_state.make_optimizer(OPTIMIZER_CONFIG), jax.random.key(3)
+    )[1]
+    peer = torch_peer.TorchDepthModel(config)
+    torch_peer.load_jax_params(peer, state.params)  # same names and shapes, or InputError
+    assert torch_peer.parameter_counts(peer) == train_state.parameter_counts(state)
+    with pytest.raises(ValueError, match="both on or both off"):
+        torch_peer.TorchDepthModel(model_config("small", embodied_prior=True))
 
 
 def test_parameters_round_trip_exactly(setup):

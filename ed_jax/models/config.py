@@ -6,7 +6,8 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 108,233; ``small`` 2,007,022; ``paper`` 96,392,901 (the embodied-depth encoder reads
+``tiny`` 108,233; ``small`` 2,006,948 (2,007,022 with ``embodied_prior`` and ``prior_gate``);
+``paper`` 96,392,901 (the embodied-depth encoder reads
 2 channels: log depth and validity).
 """
 
@@ -344,13 +345,17 @@ _PRESETS = {
         decoder_widths=(64, 48, 24, 8, 8),
         decoder_blocks=(1, 1, 1, 0, 0),
         decoder_heads=(4, 2, 1, 1, 1),
-        # Measured on `val` (row 5, 150 steps, batch 4; log-depth input): abs_rel 0.3695 →
-        # 0.3411 with the fusion residual → 0.2829 with the embodied prior as well (row 1,
-        # image only: 0.371). Both help a short run use the embodied depth from step one.
+        # Measured on `val` (row 5, 150 steps, batch 4; log-depth input, data version 3):
+        # abs_rel 0.3695 → 0.3411 with the fusion residual.
         fusion_residual=True,
-        embodied_prior=True,
-        # Row 5, 450 steps: val abs_rel 0.1556 → 0.1476, test 0.1337 → 0.1307 with the gate.
-        prior_gate=True,
+        # No embodied prior at the output (nor its gate): with a nominal prior camera (data
+        # version 4) the prior is as wrong as on real roads, and a network that starts from it
+        # keeps too much of it. Row 5, 600 steps, val abs_rel over seeds 0-2: 0.2242 ± 0.0027
+        # with prior and gate, 0.1983 ± 0.0069 without (docs/results.md). On data version 3,
+        # whose prior was nearly exact, both had helped (val 0.3411 → 0.2829 with the prior at
+        # 150 steps, 0.1556 → 0.1476 with the gate at 450).
+        embodied_prior=False,
+        prior_gate=False,
         # No RGB features in the full-resolution skip: there they added RGB texture as speckle
         # to the correction of the embodied depth (road abs_rel 0.001 → ~0.02). Row 5, 300 steps,
         # lr 1e-3, val abs_rel: seed 0 0.1375 → 0.1335, seed 1 0.1349 → 0.1278; dropping the

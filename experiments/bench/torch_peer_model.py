@@ -279,9 +279,12 @@ class DepthDecoder(nn.Module):
         )
         fraction = (c.initial_depth - c.min_depth) / (c.max_depth - c.min_depth)
         self.initial_logit = math.log(fraction / (1.0 - fraction))
-        self.prior_gain = nn.Parameter(torch.ones(()))
+        # Registered only where the JAX decoder has them, so the parameter sets match.
+        if c.has_embodied_prior:
+            self.prior_gain = nn.Parameter(torch.ones(()))
         self.depth_head = _conv(widths[-1], 1, 3, bias=True)
-        self.prior_gate = _conv(widths[-1], 1, 3, bias=True)
+        if c.prior_gate:
+            self.prior_gate = _conv(widths[-1], 1, 3, bias=True)
 
     def prior_offset(self, prior):
         """logit(prior) − initial logit [B, H, W]; 0 where invalid (as the JAX decoder)."""
@@ -322,8 +325,9 @@ def normalize_embodied_depth(depth, max_depth: float):
 class TorchDepthModel(nn.Module):
     """Row-5 ``DepthModel`` in PyTorch: ``text_branch(feature, eps)``, ``image_branch(...)``.
 
-    Raises InputError for configurations it does not port (any ablation switch off, no decoder
-    skips, no embodied prior or gate, or the text-branch prior).
+    Ports the embodied prior with its gate, or neither. Raises InputError for configurations
+    it does not port (any ablation switch off, no decoder skips, the prior without its gate,
+    or the text-branch prior).
     """
 
     def __init__(self, config: ModelConfig):
@@ -334,14 +338,13 @@ class TorchDepthModel(nn.Module):
             and c.use_eff
             and c.uses_text
             and c.decoder_skips
-            and c.has_embodied_prior
-            and c.prior_gate
+            and c.has_embodied_prior == c.prior_gate
             and not c.text_branch_prior
         )
         if not supported:
             raise InputError(
-                "config must be Table 6 row 5 with decoder_skips, embodied_prior, prior_gate and "
-                f"no text_branch_prior (the small preset) for the torch peer, got {c!r}"
+                "config must be Table 6 row 5 with decoder_skips, embodied_prior and prior_gate "
+                f"both on or both off and no text_branch_prior for the torch peer, got {c!r}"
             )
         self.config = c
         self.text_vae = TextVAE(c.text_feature_dim, c.text_hidden_dims, c.latent_dim)
@@ -392,4 +395,5 @@ class TorchDepthModel(nn.Module):
         for level in range(len(rgb_features) - 2, -1, -1):  # 1/8, 1/4, 1/2, 1
             maps = [rgb_features[level]] if c.skip_has_rgb(2**level) else []
             skips.append(torch.cat([*maps, depth_features[level]], dim=1))
-        return self.decoder(z, skips, embodied_depth), eps
+        prior = embodied_depth if c.has_embodied_prior else None
+        return self.decoder(z, skips, prior), eps

@@ -1,9 +1,9 @@
 """Preset ``small``: the CPU demo on the built-in synthetic roads.
 
 96×320 synthetic roads (400 training and 64 evaluation examples per split), the ``small``
-model, the frozen ``tiny`` text encoder, 300 steps of batch 4 at learning rate 1e-3 → 5e-5:
+model, the frozen ``tiny`` text encoder, 600 steps of batch 4 at learning rate 1e-3 → 5e-5:
 the budget in which the full model and the image-only baseline (paper Table 6 rows 5 and 1)
-both train in about ten minutes on 2 CPU cores.
+both train in under ten minutes on 2 CPU cores.
 
 Run::
 
@@ -12,11 +12,11 @@ Run::
     python -m experiments.ablation --config small --workdir runs/demo      # Table 6 rows 1-5
     python -m experiments.sweep --config small --sweep learning_rate --workdir runs/sweep_lr
 
-Expected result: the demo table in README.md (noted in commit 66c55f2; training is
-deterministic on the CPU): ``test`` abs_rel 0.1203 for the full model (row 5) and 0.2430 for
-the image-only baseline (row 1), ratio 0.495 (the paper's on KITTI: 0.0251 / 0.050 = 0.502);
-``test_shifted`` 0.1794 and 0.3976. How the budget, rate and p_text were chosen, and what
-the other settings scored: docs/results.md.
+Expected result: the demo table in README.md (seed 0, ``make demo``): ``test`` abs_rel 0.1921
+for the full model (row 5), 0.1970 for the image-only baseline (row 1) and 0.2971 for the
+embodied prior alone; ``test_shifted`` 0.4314, 0.3910 and 0.7740. Training is deterministic on
+one machine; another CPU can round differently. How the budget, rate and p_text were chosen,
+and what the other settings scored: docs/results.md.
 """
 
 from __future__ import annotations
@@ -35,14 +35,17 @@ def get_config() -> ExperimentConfig:
         name="small",
         model=model_config("small"),
         data=DataConfig(num_train=400, num_eval=64),
-        # A 300-step run needs a far larger rate than the paper's 3e-5; 1e-3 was the best
-        # of the rates tried at this budget for both rows (docs/results.md).
+        # A run of a few hundred steps needs a far larger rate than the paper's 3e-5; 1e-3 was
+        # the best of the rates tried at 300 steps for both rows (docs/results.md).
         optimizer=OptimizerConfig(learning_rate=1e-3, end_learning_rate=5e-5),
         # Batch 4 × 300 steps scored better than batch 8 × 150 in less time (docs/results.md).
         batch_size=4,
         # The step budget is what fits the 10-minute demo on 2 cores (rows 1 and 5 trained
-        # side by side, see experiments.demo); see docs/results.md.
-        total_steps=300,
+        # side by side, see experiments.demo). Row 5 on val (seed 0, data version 4): abs_rel
+        # 0.2670 at 300 steps, 0.2212 at 600, 0.2186 at 800 (with the embodied prior at the
+        # output, since dropped); the demo took 265 s at 300 steps (huge pages), 423 s at 600
+        # and 495 s at 800 (without) on an idle machine (docs/results.md).
+        total_steps=600,
         # WorDepth's training-script default (alter_prob), and better than 0.5 in a short run
         # (docs/results.md).
         p_text=0.1,
