@@ -7,8 +7,7 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
 ``tiny`` 108,233; ``small`` 2,006,948 (2,007,022 with ``embodied_prior`` and ``prior_gate``);
-``paper`` 96,392,901 (the embodied-depth encoder reads
-2 channels: log depth and validity).
+``paper`` 96,392,901 (the embodied-depth encoder reads 2 channels: log depth and validity).
 """
 
 from __future__ import annotations
