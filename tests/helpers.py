@@ -91,7 +91,8 @@ class StandInModel(nnx.Module):
         depth = self._decode(mu[:, None, None] + eps * sigma[:, None, None])
         return depth, {"mu": mu, "log_var": log_var, "eps": eps}
 
-    def image_branch(self, rgb, embodied_depth, mu, sigma):
+    def image_branch(self, rgb, embodied_depth, mu, sigma, key=None):
+        del key  # a point sampler: nothing to draw
         fused = self.fusion(
             jnp.concatenate(
                 [self.rgb_encoder(rgb), self.depth_encoder(embodied_depth[..., None] / 80.0)], -1

@@ -67,3 +67,20 @@ def test_eps_batch_kl_is_near_zero_for_standard_normal_and_grows_with_shift():
     assert shifted == pytest.approx(expected, rel=1e-4)
     narrow = float(losses.eps_batch_kl_loss(0.1 * eps))
     assert narrow > 16 * 0.5 * (np.log(100.0) - 1) * 0.9
+
+
+def test_eps_gaussian_kl_closed_form():
+    """Per cell Σ_d 0.5 (m² + s² − 1) − log s, averaged over the cells; 0 at N(0, 1)."""
+    zeros = jnp.zeros((2, 3, 4, 5))
+    assert float(losses.eps_gaussian_kl_loss(zeros, zeros)) == 0.0
+    mean = zeros.at[0, 0, 0, 0].set(2.0)  # one channel of one cell shifted by 2: KL 2
+    log_scale = zeros.at[1, 2, 3, 4].set(np.log(3.0))  # one channel with scale 3
+    kl_scale = 0.5 * (9.0 - 1.0) - np.log(3.0)
+    expected = (2.0 + kl_scale) / (2 * 3 * 4)
+    assert float(losses.eps_gaussian_kl_loss(mean, log_scale)) == pytest.approx(expected, rel=1e-6)
+    # The scale's gradient vanishes at s = 1 and pushes a narrow scale up.
+    grad = jax.grad(lambda ls: losses.eps_gaussian_kl_loss(zeros, ls))
+    assert float(jnp.abs(grad(zeros)).max()) == 0.0
+    assert float(grad(zeros - 1.0)[0, 0, 0, 0]) < 0.0
+    with pytest.raises(ValueError, match="log_scale"):
+        losses.eps_gaussian_kl_loss(zeros, zeros[..., :2])

@@ -22,6 +22,8 @@ NUM_LEVELS = 5
 LATENT_STRIDE = 2 ** (NUM_LEVELS - 1)
 #: ``ModelConfig.text_encoder`` values: the frozen (cached) feature, or a trained encoder.
 TEXT_ENCODER_MODES = ("frozen", "finetune", "embedding")
+#: ``ModelConfig.eps_distribution`` values: the paper's point eps~, or a Gaussian around it.
+EPS_DISTRIBUTIONS = ("point", "gaussian")
 #: Downsampling factors of the decoder's skip connections, coarsest first (1/8 … 1).
 SKIP_SCALES = tuple(2**level for level in range(NUM_LEVELS - 2, -1, -1))
 
@@ -66,6 +68,14 @@ class ModelConfig:
         sampler_width: channels of the conditional sampler's transformer blocks.
         sampler_blocks: number of Restormer blocks in the conditional sampler.
         sampler_heads: MDTA heads in the conditional sampler.
+        eps_distribution: what the sampler predicts per grid cell (our addition, issue 18
+            item 6). "point" (the paper's and WorDepth's): eps~ itself; the image step
+            regularises the batch statistics of eps~ toward N(0, 1). "gaussian": a mean eps~
+            and a log scale s; the image step decodes the reparameterised sample
+            eps~ + exp(s)·n, n ~ N(0, I), and pays the per-cell KL(N(eps~, exp(2s)) ‖ N(0, I))
+            instead (same ``eps_kl_weight``); inference decodes the mean, and
+            ``sample_depths`` draws from the predicted Gaussian, so the uncertainty map is
+            learned rather than an isotropic perturbation.
         decoder_widths: channels of the 5 decoder levels from 1/16 up to full resolution.
         decoder_blocks: Restormer blocks per decoder level (1/16 first; 0 allowed).
         decoder_heads: MDTA heads per decoder level (1/16 first).
@@ -119,6 +129,7 @@ class ModelConfig:
     sampler_width: int = 384
     sampler_blocks: int = 4
     sampler_heads: int = 8
+    eps_distribution: str = "point"
     decoder_widths: tuple[int, ...] = (384, 384, 192, 96, 48)
     decoder_blocks: tuple[int, ...] = (4, 8, 6, 6, 4)
     decoder_heads: tuple[int, ...] = (8, 8, 4, 2, 1)
@@ -141,6 +152,11 @@ class ModelConfig:
         if self.text_encoder not in TEXT_ENCODER_MODES:
             raise InputError(
                 f"text_encoder must be one of {TEXT_ENCODER_MODES}, got {self.text_encoder!r}"
+            )
+        if self.eps_distribution not in EPS_DISTRIBUTIONS:
+            raise InputError(
+                f"eps_distribution must be one of {EPS_DISTRIBUTIONS}, "
+                f"got {self.eps_distribution!r}"
             )
         for name in ("text_vocab_size", "text_embedding_dim"):
             _check_positive_int(name, getattr(self, name))

@@ -180,6 +180,7 @@ class DepthModel(nnx.Module):
             c.sampler_heads,
             c.ffn_expansion,
             conditioned=c.uses_text,
+            predicts_scale=c.eps_distribution == "gaussian",
             rngs=rngs,
         )
         skip_channels = None
@@ -288,8 +289,12 @@ class DepthModel(nnx.Module):
 
     # ----------------------------------------------------------------- image side
 
-    def _image_latent(self, rgb, embodied_depth, mu, sigma):
-        """Encoders, fusion and sampler: returns (eps~, z~, decoder skips, aux)."""
+    def _image_latent(self, rgb, embodied_depth, mu, sigma, key=None):
+        """Encoders, fusion and sampler: returns (eps~, z~, decoder skips, aux).
+
+        With a Gaussian sampler and a ``key``, eps~ is a sample around the predicted mean;
+        without a key it is the mean. The aux holds ``eps_mean`` and ``eps_log_scale`` then.
+        """
         c = self.config
         if rgb.ndim != 4 or rgb.shape[-1] != 3:
             raise InputError(f"rgb must be [B, H, W, 3] in [0, 1], got shape {rgb.shape}")
@@ -323,11 +328,19 @@ class DepthModel(nnx.Module):
             # through mu or sigma, whoever computed them.
             mu = jax.lax.stop_gradient(jnp.asarray(mu, jnp.float32))
             sigma = jax.lax.stop_gradient(jnp.asarray(sigma, jnp.float32))
-            eps = self.sampler(fused, mu, sigma)
+            prediction = self.sampler(fused, mu, sigma)
+        else:
+            prediction = self.sampler(fused)
+        eps = prediction.mean
+        if prediction.log_scale is not None:
+            aux.update(eps_mean=prediction.mean, eps_log_scale=prediction.log_scale)
+            if key is not None:
+                noise = jax.random.normal(key, eps.shape, eps.dtype)
+                eps = eps + jnp.exp(prediction.log_scale) * noise
+        if c.uses_text:
             z = reparameterize(mu, sigma, eps)
             aux.update(mu=mu, sigma=sigma, log_var=2.0 * jnp.log(sigma))
         else:
-            eps = self.sampler(fused)
             z = eps  # no text: mu = 0, sigma = 1
         skips = None
         if c.decoder_skips:
@@ -352,6 +365,7 @@ class DepthModel(nnx.Module):
         embodied_depth: jax.Array | None,
         mu: jax.Array | None,
         sigma: jax.Array | None,
+        key: jax.Array | None = None,
     ) -> tuple[jax.Array, dict]:
         """Depth from the image, conditioned on the (frozen) text latent.
 
@@ -362,14 +376,18 @@ class DepthModel(nnx.Module):
             mu: [B, d] text-VAE mean (required with text; ignored without). Gradients are
                 stopped: the image branch never trains the text VAE.
             sigma: [B, d] text-VAE standard deviation (same).
+            key: PRNG key for the Gaussian sampler's draw (``eps_distribution="gaussian"``,
+                the training step passes one); None decodes the predicted mean. Ignored by
+                the point sampler.
 
         Returns:
-            (depth [B, H, W] metres, aux) with ``eps`` and ``z`` [B, H/16, W/16, d], ``mu``,
+            (depth [B, H, W] metres, aux) with ``eps`` (the decoded one) and ``z``
+            [B, H/16, W/16, d], ``eps_mean`` and ``eps_log_scale`` (Gaussian sampler), ``mu``,
             ``sigma``, ``log_var`` (with text), ``rgb_features`` / ``depth_features`` (5 maps
             each), ``fused`` [B, H/16, W/16, C], the fusion attention maps (with EFF) and
             ``depth_logits``.
         """
-        _, _, skips, aux = self._image_latent(rgb, embodied_depth, mu, sigma)
+        _, _, skips, aux = self._image_latent(rgb, embodied_depth, mu, sigma, key)
         depth, decoder_aux = self.decoder(aux["z"], skips, self._prior(embodied_depth))
         aux.update(decoder_aux)
         return depth, aux
@@ -402,10 +420,12 @@ class DepthModel(nnx.Module):
 
         Without ``rgb`` the samples are the text prior's: z_k = mu + eps_k·sigma, eps_k ~ N(0, I)
         (K outputs of the text branch). With ``rgb`` they are image-conditioned: the sampler's
-        eps~ is perturbed, eps_k = eps~ + temperature·n_k with n_k ~ N(0, I), and
+        eps~ is perturbed, eps_k = eps~ + temperature·scale·n_k with n_k ~ N(0, I), and
         z_k = mu + eps_k·sigma (z_k = eps_k without text), decoded with the image's skips.
-        The spread thus measures how much the depth moves within the text VAE's posterior
-        around the image's choice; temperature 0 returns K copies of ``image_branch``.
+        The point sampler has scale 1: the spread then measures how much the depth moves
+        within the text VAE's posterior around the image's choice. The Gaussian sampler
+        (``eps_distribution="gaussian"``) uses its own predicted scale per cell and channel.
+        Temperature 0 returns K copies of ``image_branch``.
 
         Args:
             key: PRNG key.
@@ -436,8 +456,10 @@ class DepthModel(nnx.Module):
             noise = jax.random.normal(key, (num_samples, mu.shape[0], h, w, mu.shape[-1]))
             z = mu[None, :, None, None, :] + noise * sigma[None, :, None, None, :]
         else:
-            eps, _, skips, _ = self._image_latent(rgb, embodied_depth, mu, sigma)
+            eps, _, skips, aux = self._image_latent(rgb, embodied_depth, mu, sigma)
             noise = jax.random.normal(key, (num_samples, *eps.shape), eps.dtype)
+            if "eps_log_scale" in aux:
+                noise = noise * jnp.exp(aux["eps_log_scale"])[None]
             eps_k = eps[None] + temperature * noise  # [K, B, h, w, d]
             if mu is None:
                 z = eps_k

@@ -14,6 +14,7 @@ from ed_jax.train.loop import NonFiniteLossError, train_loop
 from ed_jax.train.losses import (
     LossConfig,
     eps_batch_kl_loss,
+    eps_gaussian_kl_loss,
     silog_loss,
     text_kl_loss,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "TrainSteps",
     "create_train_state",
     "eps_batch_kl_loss",
+    "eps_gaussian_kl_loss",
     "make_optimizer",
     "make_train_steps",
     "polynomial_lr",

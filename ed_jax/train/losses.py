@@ -104,12 +104,31 @@ def eps_batch_kl_loss(eps):
     return jnp.sum(-0.5 * (1.0 + log_var - mean**2 - var))
 
 
+def eps_gaussian_kl_loss(mean, log_scale):
+    """KL(N(mean, exp(2·log_scale)) || N(0, I)) per grid cell, summed over the latent
+    channels and averaged over the cells: the image step's KL of the Gaussian sampler.
+
+    Per channel 0.5·(mean² + exp(2·log_scale) − 1) − log_scale; 0 when the sampler predicts
+    exactly the text step's N(0, 1). Unlike :func:`eps_batch_kl_loss`, which only shapes the
+    batch's statistics, every cell pays for the information its eps carries.
+
+    Args:
+      mean: [B, h, w, d] predicted eps~.
+      log_scale: [B, h, w, d] its predicted log standard deviation.
+    """
+    if mean.shape != log_scale.shape:
+        raise InputError(f"mean and log_scale must match, got {mean.shape} and {log_scale.shape}")
+    per_channel = 0.5 * (mean**2 + jnp.exp(2.0 * log_scale) - 1.0) - log_scale
+    return jnp.mean(jnp.sum(per_channel, axis=-1))
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class LossConfig:
     """Weights and form of the training objective (defaults: WorDepth / paper §4.2).
 
     text step:  silog(text-branch depth) + text_kl_weight · KL(mu, log_var)
-    image step: silog(image-branch depth) + eps_kl_weight · KL(batch stats of eps~)
+    image step: silog(image-branch depth) + eps_kl_weight · KL(batch stats of eps~), or, with
+    the Gaussian sampler, + eps_kl_weight · per-cell KL of its predicted distribution
     """
 
     silog_form: str = "wordepth"

@@ -2,8 +2,8 @@
 
 - text step (host picks it with probability p): eps ~ N(0, I) decoded through the
   shared decoder; updates ``text`` + ``decoder``;
-- image step: eps~ from the conditional sampler with the text VAE frozen; updates
-  ``image`` + ``decoder``.
+- image step: eps~ from the conditional sampler with the text VAE frozen (a draw around it
+  for the Gaussian sampler); updates ``image`` + ``decoder``.
 
 The frozen group is passed as a constant (no gradient is formed for it) and its
 optax state is returned untouched, so Adam's moments and counts do not move
@@ -26,7 +26,12 @@ from flax import nnx
 from ed_jax.errors import InputError
 from ed_jax.models.depth_model import rgb_to_unit, text_branch_reads
 from ed_jax.train import sharding as sharding_lib
-from ed_jax.train.losses import LossConfig, eps_batch_kl_loss, text_kl_loss
+from ed_jax.train.losses import (
+    LossConfig,
+    eps_batch_kl_loss,
+    eps_gaussian_kl_loss,
+    text_kl_loss,
+)
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, TrainState, merge_model, split_model
 
 #: Batch entries the steps read: uint8 or [0,1] float RGB, metres, text features.
@@ -126,9 +131,12 @@ def make_train_steps(
             mu, sigma, _ = model.text_prior(batch.get("text_feature"), gt.shape[0])
             mu, sigma = jax.lax.stop_gradient(mu), jax.lax.stop_gradient(sigma)
             depth, aux = model.image_branch(
-                rgb_to_unit(batch["image"]), batch["embodied_depth"], mu, sigma
+                rgb_to_unit(batch["image"]), batch["embodied_depth"], mu, sigma, key
             )
-            kl = eps_batch_kl_loss(aux["eps"])
+            if "eps_log_scale" in aux:  # the Gaussian sampler decoded a draw
+                kl = eps_gaussian_kl_loss(aux["eps_mean"], aux["eps_log_scale"])
+            else:
+                kl = eps_batch_kl_loss(aux["eps"])
             weight = loss_config.eps_kl_weight
         silog = loss_config.silog(depth, gt)
         loss = silog + weight * kl

@@ -340,11 +340,13 @@ class TorchDepthModel(nn.Module):
             and c.decoder_skips
             and c.has_embodied_prior == c.prior_gate
             and not c.text_branch_prior
+            and c.eps_distribution == "point"
         )
         if not supported:
             raise InputError(
                 "config must be Table 6 row 5 with decoder_skips, embodied_prior and prior_gate "
-                f"both on or both off and no text_branch_prior for the torch peer, got {c!r}"
+                "both on or both off, no text_branch_prior and the point sampler for the torch "
+                f"peer, got {c!r}"
             )
         self.config = c
         self.text_vae = TextVAE(c.text_feature_dim, c.text_hidden_dims, c.latent_dim)

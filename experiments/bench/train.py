@@ -218,7 +218,7 @@ def module_breakdown(config, model, batch) -> dict:
     out["depth_encoder"], depth_features = one(model.depth_encoder, depth_in)
     out["fusion"], (fused, _) = one(model.fusion, rgb_features[-1], depth_features[-1])
     mu, sigma, _ = model.encode_text(batch["text_feature"])
-    out["sampler"], eps = one(model.sampler, fused, mu, sigma)
+    out["sampler"], (eps, _) = one(model.sampler, fused, mu, sigma)  # mean, log scale
     z = mu[:, None, None, :] + eps * sigma[:, None, None, :]
     skips = [
         jnp.concatenate([rgb_features[level], depth_features[level]], -1)
