@@ -27,6 +27,7 @@ import functools
 import jax
 import numpy as np
 import pytest
+from flax import nnx
 
 from ed_jax.models import model_config
 from ed_jax.models.depth_model import rgb_to_unit
@@ -136,8 +137,11 @@ def test_parameter_counts_per_group_match(setup):
     assert sum(counts.values()) == 2_006_948  # the small preset (ed_jax.models.config)
 
 
-def test_the_peer_ports_the_embodied_prior_and_its_gate_too():
-    config = model_config("small", image_size=(64, 128), embodied_prior=True, prior_gate=True)
+@pytest.mark.parametrize(
+    "prior", [{"embodied_prior": True, "prior_gate": True}, {"prior_trust": True}]
+)
+def test_the_peer_ports_the_other_output_priors_too(prior):
+    config = model_config("small", image_size=(64, 128), **prior)
     state = train_state.create_train_state(
         init_model(config, 0), train_state.make_optimizer(OPTIMIZER_CONFIG), jax.random.key(3)
     )[1]
@@ -211,3 +215,31 @@ def test_text_then_image_step_match_jax(setup):
         worst = max(np.max(np.abs(torch_params[n] - v)) for n, v in jax_params.items())
         assert worst <= 0.01 * lr, f"{kind} step: max |Δparam| {worst:.2e}, lr {lr:.1e}"
     assert peer.step == int(jax_state.step) == 2
+
+
+def test_the_peer_blends_with_the_prior_trust_as_jax_does(setup):
+    """The prior trust's per-pixel blend, with trust weights away from their zero start (so the
+    trust is not 1/2 everywhere): the image branch's depth equals JAX's."""
+    _, _, batch, _, _ = setup
+    config = model_config("small", image_size=(64, 128), prior_trust=True)
+    model = init_model(config, 0)
+    rng = np.random.default_rng(1)
+    trust = model.decoder.prior_trust
+    trust.kernel[...] = rng.normal(0.0, 0.3, trust.kernel.shape).astype(np.float32)
+    trust.bias[...] = np.float32([0.5])
+    mu, sigma, _ = model.encode_text(batch["text_feature"])
+    rgb = rgb_to_unit(batch["image"])
+    depth, aux = jax.jit(lambda m, *a: m.image_branch(*a))(
+        model, rgb, batch["embodied_depth"], mu, sigma
+    )
+    assert float(np.std(np.asarray(aux["prior_trust"])[:, :-4])) > 0.02  # a real blend
+    peer = torch_peer.TorchDepthModel(config)
+    torch_peer.load_jax_params(peer, nnx.state(model, nnx.Param))
+    with torch.no_grad():
+        peer_depth, _ = peer.image_branch(
+            torch.from_numpy(np.array(rgb)).permute(0, 3, 1, 2),
+            torch.from_numpy(batch["embodied_depth"]),
+            torch.from_numpy(np.array(mu)),
+            torch.from_numpy(np.array(sigma)),
+        )
+    np.testing.assert_allclose(peer_depth.numpy(), np.asarray(depth), rtol=1e-4)

@@ -99,6 +99,10 @@ class ModelConfig:
             it stays off in every preset.
         prior_gate: scale the image branch's correction to the embodied prior per pixel by a
             learned gate in (0, 1) (needs embodied_prior; see ``ed_jax.models.decoder``).
+        prior_trust: the image branch's output logits are a per-pixel blend of the embodied
+            depth's and the head's, t·logit(prior) + (1 − t)·head, with a learned trust t in
+            (0, 1) (see ``ed_jax.models.decoder``); an alternative to embodied_prior (set at
+            most one of them); acts only with use_esd.
         use_esd: ESD, embodied scene depth as a second input with its own encoder.
         use_eff: EFF, exchanged-query cross-attention fusion (off: plain concatenation).
             Needs use_esd (there is nothing to fuse with otherwise).
@@ -138,6 +142,7 @@ class ModelConfig:
     embodied_prior: bool = False
     text_branch_prior: bool = False
     prior_gate: bool = False
+    prior_trust: bool = False
     use_esd: bool = True
     use_eff: bool = True
     use_td: bool = True
@@ -216,6 +221,10 @@ class ModelConfig:
             raise InputError("text_branch_prior=True needs embodied_prior=True")
         if self.prior_gate and not self.embodied_prior:
             raise InputError("prior_gate=True needs embodied_prior=True")
+        if self.prior_trust and self.embodied_prior:
+            raise InputError(
+                "prior_trust=True replaces embodied_prior=True: set at most one of them"
+            )
         if self.use_eff and not self.use_esd:
             raise InputError("use_eff=True needs use_esd=True: fusion needs the depth modality")
 
@@ -240,6 +249,16 @@ class ModelConfig:
     def has_embodied_prior(self) -> bool:
         """Whether the decoder adds the embodied prior (embodied_prior and use_esd)."""
         return self.embodied_prior and self.use_esd
+
+    @property
+    def has_prior_trust(self) -> bool:
+        """Whether the decoder blends its output with the embodied prior (prior_trust, use_esd)."""
+        return self.prior_trust and self.use_esd
+
+    @property
+    def decoder_reads_prior(self) -> bool:
+        """Whether the image branch's decoder reads the embodied depth (either prior form)."""
+        return self.has_embodied_prior or self.has_prior_trust
 
     @property
     def text_branch_has_prior(self) -> bool:

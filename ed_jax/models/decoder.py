@@ -33,6 +33,14 @@ right (the ground plane: abs_rel ~0.002 on the synthetic roads) the ungated corr
 few per cent of speckle after a short run (RGB texture leaking through the skips), which cost
 more than the network gained elsewhere; a gate can close there and stay closed. The text branch
 (no prior) never uses the gate.
+
+Prior trust (``prior_trust``, our addition, image branch only, instead of ``embodied_prior``):
+the output logits are a per-pixel convex blend ``t · logit(embodied depth) + (1 − t) · head(x)``
+with ``t = sigmoid(conv3x3(x))`` (0 where the prior is invalid), starting at t = 1/2. Why: with
+a prior as wrong as on real roads, the additive prior above has to be undone pixel by pixel
+where it is wrong, and a short run keeps too much of it; the blend lets the network decide per
+pixel whether to take the prior or its own depth, and to drop the prior where it cannot be
+trusted (e.g. a wrong camera height). The text branch (no prior) never uses it.
 """
 
 from __future__ import annotations
@@ -69,10 +77,13 @@ class DepthDecoder(nnx.Module):
         skip_channels: tuple[int, ...] | None,
         embodied_prior: bool = False,
         prior_gate: bool = False,
+        prior_trust: bool = False,
         rngs: nnx.Rngs,
     ):
         if prior_gate and not embodied_prior:
             raise InputError("prior_gate=True needs embodied_prior=True")
+        if prior_trust and embodied_prior:
+            raise InputError("prior_trust=True replaces embodied_prior: set only one of them")
         self.latent_dim = latent_dim
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
@@ -121,6 +132,13 @@ class DepthDecoder(nnx.Module):
             if prior_gate
             else None
         )
+        # Per-pixel trust in the prior against the head (see the module docstring): zero kernel
+        # and bias, so every pixel starts halfway between the two.
+        self.prior_trust = (
+            Conv3x3(widths[-1], 1, kernel_init=nnx.initializers.zeros, rngs=rngs)
+            if prior_trust
+            else None
+        )
 
     def __call__(
         self,
@@ -135,12 +153,14 @@ class DepthDecoder(nnx.Module):
             skips: None (text branch) or 4 encoder feature maps at 1/8, 1/4, 1/2, 1:
                 [B, 2h, 2w, C_1], …, [B, 16h, 16w, C_4] (image branch with decoder_skips).
             prior_depth: None or [B, 16h, 16w] metres, 0 = invalid (image branch with
-                ``embodied_prior``; text branch too with ``text_branch_prior``): the embodied
-                depth the output logits start from.
+                ``embodied_prior``; text branch too with ``text_branch_prior``; image branch
+                with ``prior_trust``): the embodied depth the output logits start from, or
+                blend with.
 
         Returns:
             (depth [B, 16h, 16w] metres in [min_depth, max_depth],
-             aux {"depth_logits": [B, 16h, 16w]}).
+             aux {"depth_logits": [B, 16h, 16w]}, plus "prior_gate" or "prior_trust"
+             [B, 16h, 16w] when used).
         """
         if z.ndim != 4 or z.shape[-1] != self.latent_dim:
             raise InputError(f"z must be [B, h, w, {self.latent_dim}], got shape {z.shape}")
@@ -152,7 +172,7 @@ class DepthDecoder(nnx.Module):
                     f"skips must hold {len(self.skip_projections)} maps, got {len(skips)}"
                 )
         if prior_depth is not None:
-            if self.prior_gain is None:
+            if self.prior_gain is None and self.prior_trust is None:
                 raise InputError("prior_depth given but the decoder has no embodied prior")
             stride = 2 ** (len(self.stages) - 1)
             expected = (z.shape[0], z.shape[1] * stride, z.shape[2] * stride)
@@ -165,10 +185,11 @@ class DepthDecoder(nnx.Module):
                 x = x + self.skip_projections[level - 1](skips[level - 1])
             x = self.stages[level](x)
         aux = {}
-        if prior_depth is not None and self.prior_gate is not None:
-            # Head and gate read the same features: one 2-channel convolution reads them once
-            # (two 1-channel ones cost twice the memory traffic, forward and backward).
-            head, gate = self.depth_head, self.prior_gate
+        second = self.prior_gate if self.prior_gate is not None else self.prior_trust
+        if prior_depth is not None and second is not None:
+            # Head and gate (or trust) read the same features: one 2-channel convolution reads
+            # them once (two 1-channel ones cost twice the memory traffic, forward and backward).
+            head, gate = self.depth_head, second
             both = conv3x3(
                 x,
                 jnp.concatenate([head.kernel[...], gate.kernel[...]], axis=-1),
@@ -177,7 +198,13 @@ class DepthDecoder(nnx.Module):
             logits, gate_logits = both[..., 0], both[..., 1]  # [B, H, W] each
         else:
             logits, gate_logits = self.depth_head(x)[..., 0], None
-        if prior_depth is not None:
+        if prior_depth is not None and self.prior_trust is not None:
+            valid = self.prior_valid(prior_depth)
+            trust = jnp.where(valid, jax.nn.sigmoid(gate_logits), 0.0)  # [B, H, W] in [0, 1)
+            prior_logits = self.initial_logit + self.prior_offset(prior_depth)
+            logits = trust * prior_logits + (1.0 - trust) * logits
+            aux["prior_trust"] = trust
+        elif prior_depth is not None:
             if gate_logits is not None:
                 gate = jax.nn.sigmoid(gate_logits)  # [B, H, W] in (0, 1)
                 logits = self.initial_logit + gate * (logits - self.initial_logit)
@@ -186,12 +213,17 @@ class DepthDecoder(nnx.Module):
         depth = self.min_depth + (self.max_depth - self.min_depth) * jax.nn.sigmoid(logits)
         return depth, {"depth_logits": logits, **aux}
 
+    @staticmethod
+    def prior_valid(prior_depth: jax.Array) -> jax.Array:
+        """Where the prior holds a depth [B, H, W] bool: finite and > 0, or +inf (sky)."""
+        prior = jnp.asarray(prior_depth, jnp.float32)
+        return (jnp.isfinite(prior) & (prior > 0.0)) | jnp.isposinf(prior)
+
     def prior_offset(self, prior_depth: jax.Array) -> jax.Array:
         """logit(prior) − initial logit [B, H, W]; 0 where the prior is invalid or not finite."""
         prior = jnp.asarray(prior_depth, jnp.float32)
-        valid = jnp.isfinite(prior) & (prior > 0.0)
+        valid = self.prior_valid(prior)
         prior = jnp.where(jnp.isposinf(prior_depth), self.max_depth, prior)
-        valid = valid | jnp.isposinf(prior_depth)
         span = self.max_depth - self.min_depth
         # Clip inside (0, 1) so a prior at the cap (sky = max_depth) has a finite logit.
         fraction = jnp.clip(jnp.where(valid, prior - self.min_depth, 0.0) / span, 1e-4, 0.999)

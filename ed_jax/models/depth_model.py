@@ -98,14 +98,16 @@ def parameter_group(path) -> str:
 def text_branch_reads(path, config: ModelConfig | None) -> bool:
     """Whether the text branch reads the decoder parameter at state ``path``.
 
-    The text branch decodes z without encoder skips, and without the embodied prior unless
-    ``text_branch_prior``; the parameters of those parts (``skip_projections``,
-    ``prior_gain``, ``prior_gate``) get a structurally zero gradient on a text step, on which
-    Adam's momentum would still move them. The train step leaves them, and their Adam
-    moments, as they are.
+    The text branch decodes z without encoder skips, without the embodied prior unless
+    ``text_branch_prior``, and never with the prior trust; the parameters of those parts
+    (``skip_projections``, ``prior_gain``, ``prior_gate``, ``prior_trust``) get a
+    structurally zero gradient on a text step, on which Adam's momentum would still move them.
+    The train step can leave them, and their Adam moments, as they are.
     """
     names = {str(getattr(key, "key", getattr(key, "name", key))) for key in path}
     if "skip_projections" in names:
+        return False
+    if "prior_trust" in names:  # image branch only
         return False
     if names & {"prior_gain", "prior_gate"}:
         return config is not None and config.text_branch_has_prior
@@ -203,6 +205,7 @@ class DepthModel(nnx.Module):
             skip_channels=skip_channels,
             embodied_prior=c.has_embodied_prior,
             prior_gate=c.prior_gate and c.has_embodied_prior,
+            prior_trust=c.has_prior_trust,
             rngs=rngs,
         )
 
@@ -354,8 +357,9 @@ class DepthModel(nnx.Module):
         return eps, z, skips, aux
 
     def _prior(self, embodied_depth):
-        """The decoder's embodied prior [B, H, W] metres, or None (see ``embodied_prior``)."""
-        if not self.config.has_embodied_prior:
+        """The decoder's embodied prior [B, H, W] metres, or None (see ``embodied_prior`` and
+        ``prior_trust``)."""
+        if not self.config.decoder_reads_prior:
             return None
         return jnp.asarray(embodied_depth, jnp.float32)
 
@@ -472,8 +476,8 @@ class DepthModel(nnx.Module):
                 jnp.broadcast_to(s[None], (k, *s.shape)).reshape(k * b, *s.shape[1:]) for s in skips
             ]
         prior = None
-        if self.config.has_embodied_prior and (
-            rgb is not None or self.config.text_branch_has_prior
+        if self.config.text_branch_has_prior or (
+            self.config.decoder_reads_prior and rgb is not None
         ):
             if embodied_depth is None:
                 raise InputError("embodied_depth [B, H, W] is required: the decoder starts from it")

@@ -285,6 +285,9 @@ class DepthDecoder(nn.Module):
         self.depth_head = _conv(widths[-1], 1, 3, bias=True)
         if c.prior_gate:
             self.prior_gate = _conv(widths[-1], 1, 3, bias=True)
+        self.has_prior_trust = c.has_prior_trust
+        if c.has_prior_trust:
+            self.prior_trust = _conv(widths[-1], 1, 3, bias=True)
 
     def prior_offset(self, prior):
         """logit(prior) − initial logit [B, H, W]; 0 where invalid (as the JAX decoder)."""
@@ -305,7 +308,13 @@ class DepthDecoder(nn.Module):
                 x = x + self.skip_projections[level - 1](skips[level - 1])
             x = self.stages[level](x)
         logits = self.depth_head(x)[:, 0]  # [B, H, W]
-        if prior is not None:
+        if prior is not None and self.has_prior_trust:
+            posinf = torch.isposinf(prior)
+            valid = (torch.isfinite(prior) & (prior > 0.0)) | posinf
+            trust = torch.sigmoid(self.prior_trust(x)[:, 0]) * valid.to(logits.dtype)
+            prior_logits = self.initial_logit + self.prior_offset(prior)
+            logits = trust * prior_logits + (1.0 - trust) * logits
+        elif prior is not None:
             gate = torch.sigmoid(self.prior_gate(x)[:, 0])
             logits = self.initial_logit + gate * (logits - self.initial_logit)
             logits = logits + self.prior_gain * self.prior_offset(prior)
@@ -325,9 +334,9 @@ def normalize_embodied_depth(depth, max_depth: float):
 class TorchDepthModel(nn.Module):
     """Row-5 ``DepthModel`` in PyTorch: ``text_branch(feature, eps)``, ``image_branch(...)``.
 
-    Ports the embodied prior with its gate, or neither. Raises InputError for configurations
-    it does not port (any ablation switch off, no decoder skips, the prior without its gate,
-    or the text-branch prior).
+    Ports the embodied prior with its gate, the prior trust, or neither. Raises InputError for
+    configurations it does not port (any ablation switch off, no decoder skips, the prior
+    without its gate, the text-branch prior, or the Gaussian sampler).
     """
 
     def __init__(self, config: ModelConfig):
@@ -397,5 +406,5 @@ class TorchDepthModel(nn.Module):
         for level in range(len(rgb_features) - 2, -1, -1):  # 1/8, 1/4, 1/2, 1
             maps = [rgb_features[level]] if c.skip_has_rgb(2**level) else []
             skips.append(torch.cat([*maps, depth_features[level]], dim=1))
-        prior = embodied_depth if c.has_embodied_prior else None
+        prior = embodied_depth if c.decoder_reads_prior else None
         return self.decoder(z, skips, prior), eps
