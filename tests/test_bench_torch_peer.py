@@ -2,7 +2,7 @@
 
 ``experiments.bench.train --peer torch`` compares step times with
 ``experiments/bench/torch_peer.py``; the comparison is fair only if the peer trains the same
-model. On the real ``small`` model (its 2,006,948 parameters, at a 64×128 input and batch 2 to
+model. On the real ``small`` model (its 2,007,021 parameters, at a 64×128 input and batch 2 to
 keep the JAX compiles short; every parameter shape is independent of the input size), from
 the same parameters, batch and text-step noise:
 
@@ -22,6 +22,7 @@ absent, failed when ``CI`` is set.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -120,11 +121,11 @@ def setup():
     return graphdef, state, batch, params0, noise0
 
 
-def make_peer(params):
+def make_peer(params, optimizer_config=OPTIMIZER_CONFIG):
     return torch_peer.TorchPeer(
         CONFIG,
         params,
-        optimizer_config=OPTIMIZER_CONFIG,
+        optimizer_config=optimizer_config,
         loss_config=LOSS_CONFIG,
         learning_rate=lambda step: float(LEARNING_RATE(step)),
     )
@@ -134,11 +135,15 @@ def test_parameter_counts_per_group_match(setup):
     _, state, _, params0, _ = setup
     counts = torch_peer.parameter_counts(make_peer(params0).model)
     assert counts == train_state.parameter_counts(state)
-    assert sum(counts.values()) == 2_006_948  # the small preset (ed_jax.models.config)
+    assert sum(counts.values()) == 2_007_021  # the small preset (ed_jax.models.config)
 
 
 @pytest.mark.parametrize(
-    "prior", [{"embodied_prior": True, "prior_gate": True}, {"prior_trust": True}]
+    "prior",
+    [
+        {"embodied_prior": True, "prior_gate": True, "prior_trust": False},
+        {"prior_trust": False},
+    ],
 )
 def test_the_peer_ports_the_other_output_priors_too(prior):
     config = model_config("small", image_size=(64, 128), **prior)
@@ -149,7 +154,7 @@ def test_the_peer_ports_the_other_output_priors_too(prior):
     torch_peer.load_jax_params(peer, state.params)  # same names and shapes, or InputError
     assert torch_peer.parameter_counts(peer) == train_state.parameter_counts(state)
     with pytest.raises(ValueError, match="both on or both off"):
-        torch_peer.TorchDepthModel(model_config("small", embodied_prior=True))
+        torch_peer.TorchDepthModel(model_config("small", embodied_prior=True, prior_trust=False))
 
 
 def test_parameters_round_trip_exactly(setup):
@@ -190,18 +195,23 @@ def _modules_of(kind):
     return {m for m, g in torch_peer._MODULE_GROUPS.items() if g in groups}
 
 
-def test_text_then_image_step_match_jax(setup):
+@pytest.mark.parametrize("freeze", [True, False], ids=["frozen_unread", "momentum_moves"])
+def test_text_then_image_step_match_jax(setup, freeze):
+    """Also with the decoder parameters a text step does not read left as they are
+    (``freeze_unread_on_text_steps``): torch counts Adam steps per parameter, JAX per group."""
     graphdef, state, batch, params0, noise0 = setup
+    optimizer_config = dataclasses.replace(OPTIMIZER_CONFIG, freeze_unread_on_text_steps=freeze)
     fns = steps.make_train_steps(
         graphdef,
-        train_state.make_optimizer(OPTIMIZER_CONFIG),
+        train_state.make_optimizer(optimizer_config),
         loss_config=LOSS_CONFIG,
         learning_rate=LEARNING_RATE,
+        freeze_unread_on_text_steps=freeze,
     )
-    peer = make_peer(params0)
+    peer = make_peer(params0, optimizer_config)
     # The steps donate the state: run on a copy so the module fixture stays usable.
     jax_state = jax.tree.map(lambda x: x.copy() if isinstance(x, jax.Array) else x, state)
-    for kind in ("text", "image"):
+    for kind in ("text", "image", "text", "image"):
         eps = torch_peer.jax_text_step_noise(jax_state, CONFIG, BATCH_SIZE)
         lr = float(LEARNING_RATE(jax_state.step))
         jax_state, jax_metrics = getattr(fns, kind)(jax_state, batch)
@@ -214,14 +224,14 @@ def test_text_then_image_step_match_jax(setup):
         torch_params = torch_peer.jax_layout_params(peer.model)
         worst = max(np.max(np.abs(torch_params[n] - v)) for n, v in jax_params.items())
         assert worst <= 0.01 * lr, f"{kind} step: max |Δparam| {worst:.2e}, lr {lr:.1e}"
-    assert peer.step == int(jax_state.step) == 2
+    assert peer.step == int(jax_state.step) == 4
 
 
 def test_the_peer_blends_with_the_prior_trust_as_jax_does(setup):
     """The prior trust's per-pixel blend, with trust weights away from their zero start (so the
     trust is not 1/2 everywhere): the image branch's depth equals JAX's."""
     _, _, batch, _, _ = setup
-    config = model_config("small", image_size=(64, 128), prior_trust=True)
+    config = CONFIG  # small: with the prior trust
     model = init_model(config, 0)
     rng = np.random.default_rng(1)
     trust = model.decoder.prior_trust

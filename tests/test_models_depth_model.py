@@ -162,9 +162,10 @@ def test_parameter_counts_of_presets():
         model = nnx.eval_shape(lambda n=name: DepthModel(model_config(n), rngs=nnx.Rngs(0)))
         counts[name] = count_parameters(model)
     # The numbers documented in config.py's docstring.
-    assert counts == {"tiny": 108_233, "small": 2_006_948}, counts
-    # With the embodied prior at the output: its gain (1) and its gate (3x3 conv 8 → 1, 73).
-    with_prior = model_config("small", embodied_prior=True, prior_gate=True)
+    # small's prior trust is a 3x3 conv 8 → 1: 73 of its parameters.
+    assert counts == {"tiny": 108_233, "small": 2_007_021}, counts
+    # With the additive embodied prior instead: its gain (1) and its gate (3x3 conv 8 → 1, 73).
+    with_prior = model_config("small", embodied_prior=True, prior_gate=True, prior_trust=False)
     model = nnx.eval_shape(lambda: DepthModel(with_prior, rngs=nnx.Rngs(0)))
     assert count_parameters(model) == 2_007_022
     # The paper's text VAE: 1024→512→256→128, twice (mean and log-variance), with biases.
@@ -392,9 +393,10 @@ def test_embodied_prior_only_with_the_embodied_depth_input():
         return nnx.eval_shape(lambda: DepthModel(config, rngs=nnx.Rngs(0))).decoder.prior_gain
 
     # Row 1 has no embodied depth, so no prior (and no error: one preset serves every row).
-    assert decoder_gain(1, embodied_prior=True) is None
-    assert decoder_gain(5, embodied_prior=True).shape == ()
-    assert decoder_gain(5) is None  # small keeps no prior at the output since data version 4
+    additive = {"embodied_prior": True, "prior_trust": False}
+    assert decoder_gain(1, **additive) is None
+    assert decoder_gain(5, **additive).shape == ()
+    assert decoder_gain(5) is None  # small blends with a trust instead since data version 4
     assert model_config("small").fusion_residual and not model_config("paper").fusion_residual
     assert not model_config("paper").has_embodied_prior
 

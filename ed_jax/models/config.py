@@ -6,7 +6,8 @@ the ``paper`` preset is taken from the Restormer paper (Zamir et al. 2022: width
 4/6/6/8, heads 1/2/4/8, GDFN expansion 2.66) and extended by one level to reach 1/16.
 
 Parameter counts (``python -m experiments.bench.model``; ablation row 5, all switches on):
-``tiny`` 108,233; ``small`` 2,006,948 (2,007,022 with ``embodied_prior`` and ``prior_gate``);
+``tiny`` 108,233; ``small`` 2,007,021 (its ``prior_trust`` has 73; 2,007,022 with
+``embodied_prior`` and ``prior_gate`` instead);
 ``paper`` 96,392,901 (the embodied-depth encoder reads 2 channels: log depth and validity).
 """
 
@@ -390,6 +391,10 @@ _PRESETS = {
         # 150 steps, 0.1556 → 0.1476 with the gate at 450).
         embodied_prior=False,
         prior_gate=False,
+        # Instead, a per-pixel trust blends the output with the embodied depth (decoder.py).
+        # Row 5, 600 steps, val abs_rel over seeds 0-2: 0.1934 ± 0.0055 with it, 0.1983 ±
+        # 0.0068 without; lower on each seed (by 0.0027, 0.0088, 0.0034), d1 0.731 against 0.717.
+        prior_trust=True,
         # No RGB features in the full-resolution skip: there they added RGB texture as speckle
         # to the correction of the embodied depth (road abs_rel 0.001 → ~0.02). Row 5, 300 steps,
         # lr 1e-3, val abs_rel: seed 0 0.1375 → 0.1335, seed 1 0.1349 → 0.1278; dropping the

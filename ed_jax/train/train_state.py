@@ -96,11 +96,12 @@ class OptimizerConfig:
     weight_decay: float = 0.0
     max_grad_norm: float = 1.0
     # On a text step, leave the decoder parameters the text branch never reads (skip
-    # projections; prior gate and gain unless text_branch_prior) and their Adam moments
-    # untouched, instead of letting momentum move them on a zero gradient. Off by default:
-    # on the demo (small, seed 0, 300 steps) it scored test abs_rel 0.1307 against 0.1223
-    # (docs/results.md); one seed, so not yet a verdict.
-    freeze_unread_on_text_steps: bool = False
+    # projections; prior trust; prior gate and gain unless text_branch_prior) and their Adam
+    # moments untouched, instead of letting momentum move them on a zero gradient: a step
+    # changes only what it trains (issue 18), as in WorDepth's PyTorch, whose Adam skips
+    # parameters without a gradient. Row 5 of small, 600 steps, val abs_rel over seeds 0-2:
+    # 0.1966 ± 0.0041 frozen, 0.1983 ± 0.0068 moved (docs/results.md).
+    freeze_unread_on_text_steps: bool = True
 
     def __post_init__(self):
         if self.learning_rate < 0 or self.end_learning_rate < 0:

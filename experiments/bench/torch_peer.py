@@ -32,6 +32,7 @@ import torch
 
 from ed_jax.errors import InputError
 from ed_jax.models.config import ModelConfig
+from ed_jax.models.depth_model import text_branch_reads
 from ed_jax.train.losses import LossConfig
 from ed_jax.train.train_state import GROUPS, STEP_GROUPS, OptimizerConfig
 from experiments.bench.torch_peer_model import TorchDepthModel
@@ -233,8 +234,8 @@ class TorchPeer:
     Args:
         config: the model configuration (Table 6 row 5, e.g. ``model_config("small")``).
         params: JAX parameters to start from (see :func:`load_jax_params`).
-        optimizer_config: Adam b1, b2, eps and the global-norm clip (weight decay and
-            ``freeze_unread_on_text_steps`` are not ported: InputError if set).
+        optimizer_config: Adam b1, b2, eps, the global-norm clip and
+            ``freeze_unread_on_text_steps`` (weight decay is not ported: InputError if set).
         loss_config: loss form and weights.
         learning_rate: global step (int) → learning rate (float), e.g. the JAX schedule.
         step: global step to start from (the JAX ``TrainState.step``).
@@ -254,10 +255,10 @@ class TorchPeer:
         learning_rate: Callable[[int], float],
         step: int = 0,
     ):
-        if optimizer_config.weight_decay or optimizer_config.freeze_unread_on_text_steps:
+        if optimizer_config.weight_decay:
             raise InputError(
-                "optimizer_config must have weight_decay=0 and freeze_unread_on_text_steps=False "
-                f"for the torch peer, got {optimizer_config!r}"
+                f"optimizer_config must have weight_decay=0 for the torch peer, got "
+                f"{optimizer_config!r}"
             )
         self.config = config
         self.loss_config = loss_config
@@ -273,6 +274,15 @@ class TorchPeer:
             g: torch.optim.Adam(ps, lr=0.0, betas=betas, eps=optimizer_config.eps, fused=True)
             for g, ps in self.groups.items()
         }
+        # Decoder parameters a text step leaves as they are (``freeze_unread_on_text_steps``).
+        self.unread_on_text_steps = set()
+        if optimizer_config.freeze_unread_on_text_steps:
+            self.unread_on_text_steps = {
+                p
+                for name, p in self.model.named_parameters()
+                if name.startswith("decoder.")
+                and not text_branch_reads(_jax_name(name).split("/"), config)
+            }
 
     def _batch(self, batch):
         image = _as_tensor(batch["image"])
@@ -342,11 +352,13 @@ class TorchPeer:
         loss, parts = self.loss(kind, batch, eps)
         loss.backward()
         params = [p for g in trained for p in self.groups[g]]
+        frozen = self.unread_on_text_steps if kind == "text" else set()
         for p in params:
-            if p.grad is None:
+            if p.grad is None and p not in frozen:
                 # Unread on this step (e.g. the skip projections on a text step): the JAX
                 # step gives them a zero gradient, which still moves Adam's moments.
                 p.grad = torch.zeros_like(p)
+        params = [p for p in params if p not in frozen]
         # torch's clip: scale = max_norm / (norm + 1e-6), capped at 1 (the JAX step's form).
         grad_norm = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         lr = float(self.learning_rate(self.step))
@@ -355,6 +367,7 @@ class TorchPeer:
             for group in optimizer.param_groups:
                 group["lr"] = lr
             optimizer.step()
+            _count_a_step(optimizer, frozen)
         self.step += 1
         return {
             "loss": loss.item(),
@@ -362,6 +375,23 @@ class TorchPeer:
             "grad_norm": grad_norm.item(),
             "learning_rate": lr,
         }
+
+
+def _count_a_step(optimizer: torch.optim.Adam, frozen: set) -> None:
+    """Advance Adam's step count of the ``frozen`` parameters of ``optimizer``, whose values and
+    moments the step left as they were. The JAX step keeps one count per group, which advances
+    for every parameter of a trained group; torch keeps one per parameter and advances it only
+    for those with a gradient, so without this the bias correction would differ later."""
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            if p not in frozen:
+                continue
+            state = optimizer.state[p]
+            if not state:  # never stepped: torch's lazy initial state, as Adam would create it
+                state["step"] = torch.zeros((), dtype=torch.float32)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["step"] += 1
 
 
 # ------------------------------------------------------------------ timing
