@@ -65,10 +65,17 @@ def test_samples_spread_by_the_predicted_scale(gaussian):
     wide = run(model, spread, rgb, embodied, text)
     clipped = run(narrow, spread, rgb, embodied, text)
     assert float(wide.std.mean()) > 1e-3
-    # Clipped at exp(-8) = 3e-4: the samples nearly coincide, but stay finite.
+    # Clipped at exp(LOG_SCALE_RANGE[0]) = 3e-4: the samples nearly coincide, but stay finite,
+    # and the clipped log scale is what the aux reports.
     assert np.isfinite(np.asarray(clipped.std)).all()
     assert float(clipped.std.mean()) < 1e-2 * float(wide.std.mean())
-    assert LOG_SCALE_RANGE[0] == -8.0
+    _, aux = run(narrow, _mean_branch, rgb, embodied, text)
+    np.testing.assert_array_equal(aux["eps_log_scale"], LOG_SCALE_RANGE[0])
+
+
+def _mean_branch(m, rgb, embodied, text):
+    mu, sigma, _ = m.encode_text(text)
+    return m.image_branch(rgb, embodied, mu, sigma)
 
 
 def test_the_log_scale_head_learns_only_from_the_image_branch(gaussian):

@@ -83,7 +83,7 @@ class DepthDecoder(nnx.Module):
         if prior_gate and not embodied_prior:
             raise InputError("prior_gate=True needs embodied_prior=True")
         if prior_trust and embodied_prior:
-            raise InputError("prior_trust=True replaces embodied_prior: set only one of them")
+            raise InputError("prior_trust=True replaces embodied_prior=True: set at most one")
         self.latent_dim = latent_dim
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
