@@ -25,14 +25,14 @@ FRAME = "raw/2011_09_26/2011_09_26_drive_0023_sync/image_02/data/0000000000.png"
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """(workdir, run, state, config) of a two-step tiny run."""
+    """(workdir, run, state, config) of a two-step tiny run, with small's prior trust."""
     from data_pipelines.sources import open_source
     from ed_jax.experiment.run import run_experiment
     from ed_jax.experiment.trained import load_trained
     from experiments.configs import get_config
 
     workdir = tmp_path_factory.mktemp("export_run")
-    config = get_config("tiny", {"total_steps": 2, "p_text": 0.0})
+    config = get_config("tiny", {"total_steps": 2, "p_text": 0.0, "model.prior_trust": True})
     run_experiment(
         config, workdir, open_source(config), eval_splits=(), figures=False, progress=False,
         log=lambda _: 0,
