@@ -8,7 +8,8 @@ the same parameters, batch and text-step noise:
 
 - the losses (loss, silog, kl) equal the jitted JAX steps' metrics;
 - every parameter gradient equals JAX's within 2e-5 relative, per leaf
-  ``||g_torch − g_jax||₂ / ||g_jax||₂`` (a leaf whose JAX gradient is exactly zero, e.g. the
+  ``||g_torch − g_jax||₂ / ||g_jax||₂`` (floored at 1e-3 of the whole gradient's norm, see
+  ``RELATIVE_FLOOR``; a leaf whose JAX gradient is exactly zero, e.g. the
   skip projections on a text step, must be exactly zero in torch too), asserted on the max over
   leaves, with torch's native CPU kernels and with oneDNN (torch's default, the benchmarked
   path); see ``GRADIENT_RTOL`` for why 2e-5;
@@ -87,14 +88,24 @@ def jax_loss_and_grads(kind, graphdef, state, batch):
     return float(loss), torch_peer.flat_jax_params(grads)
 
 
+#: A leaf's error is relative to its own norm, but never to less than this fraction of the
+#: step's whole gradient norm. A scalar whose gradient nearly cancels over the pixels (MDTA
+#: temperature of rgb_encoder level 3 on the image step of the trusting small: norm 9.4e-6
+#: against ~1e-3 for its neighbours) is as exact in absolute terms as the rest, but its own
+#: relative error reaches 6.5e-5 for JAX against a float64 torch reference.
+RELATIVE_FLOOR = 1e-3
+
+
 def relative_errors(torch_values: dict, jax_values: dict) -> dict[str, float]:
-    """Per leaf ||t − j||₂ / ||j||₂ (0 where both are exactly zero, inf where only j is)."""
+    """Per leaf ||t − j||₂ / max(||j||₂, RELATIVE_FLOOR · ||all of j||₂) (0 where both are
+    exactly zero, inf where only j is)."""
+    floor = RELATIVE_FLOOR * np.sqrt(sum(np.sum(np.square(j)) for j in jax_values.values()))
     errors = {}
     for name, j in jax_values.items():
         t = torch_values[name]
         assert t.shape == j.shape, name
         diff, norm = np.linalg.norm(t - j), np.linalg.norm(j)
-        errors[name] = diff / norm if norm else (0.0 if diff == 0 else np.inf)
+        errors[name] = diff / max(norm, floor) if norm else (0.0 if diff == 0 else np.inf)
     return errors
 
 
