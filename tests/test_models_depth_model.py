@@ -53,6 +53,12 @@ def run(model, fn, *args):
     return jax.jit(pure).lower(state, *args).compile(compiler_options=FAST)(state, *args)
 
 
+def image_from_text(model, rgb, embodied, text):
+    """The image branch with the text VAE's (mu, sigma) of ``text``: (depth, aux)."""
+    mu, sigma, _ = model.encode_text(text)
+    return model.image_branch(rgb, embodied, mu, sigma)
+
+
 def _inputs(config, batch=2, size=None, seed=0):
     h, w = size or config.image_size
     k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)

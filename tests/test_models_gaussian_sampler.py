@@ -7,7 +7,7 @@ import pytest
 
 from ed_jax.models import count_parameters, model_config
 from ed_jax.models.sampler import LOG_SCALE_RANGE
-from tests.test_models_depth_model import _grad_norms, _inputs, build, run
+from tests.test_models_depth_model import _grad_norms, _inputs, build, image_from_text, run
 
 
 @pytest.fixture(scope="module")
@@ -69,13 +69,8 @@ def test_samples_spread_by_the_predicted_scale(gaussian):
     # and the clipped log scale is what the aux reports.
     assert np.isfinite(np.asarray(clipped.std)).all()
     assert float(clipped.std.mean()) < 1e-2 * float(wide.std.mean())
-    _, aux = run(narrow, _mean_branch, rgb, embodied, text)
+    _, aux = run(narrow, image_from_text, rgb, embodied, text)
     np.testing.assert_array_equal(aux["eps_log_scale"], LOG_SCALE_RANGE[0])
-
-
-def _mean_branch(m, rgb, embodied, text):
-    mu, sigma, _ = m.encode_text(text)
-    return m.image_branch(rgb, embodied, mu, sigma)
 
 
 def test_the_log_scale_head_learns_only_from_the_image_branch(gaussian):

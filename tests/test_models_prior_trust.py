@@ -9,7 +9,7 @@ from flax import nnx
 from ed_jax.models import DepthModel, ablation_switches, model_config
 from ed_jax.models.decoder import depth_to_logits
 from ed_jax.models.depth_model import text_branch_reads
-from tests.test_models_depth_model import _grad_norms, _inputs, build, run
+from tests.test_models_depth_model import _grad_norms, _inputs, build, image_from_text, run
 
 
 @pytest.fixture(scope="module")
@@ -18,16 +18,11 @@ def trusting():
     return config, build(config)
 
 
-def _image(m, rgb, embodied, text):
-    mu, sigma, _ = m.encode_text(text)
-    return m.image_branch(rgb, embodied, mu, sigma)
-
-
 def test_trust_starts_halfway_and_is_zero_where_the_prior_is_invalid(trusting):
     config, model = trusting
     rgb, embodied, text = _inputs(config)
     embodied = jnp.clip(embodied, 1.0, 60.0).at[:, :3].set(0.0)  # no prior on the top rows
-    _, aux = run(model, _image, rgb, embodied, text)
+    _, aux = run(model, image_from_text, rgb, embodied, text)
     trust = np.asarray(aux["prior_trust"])
     valid = np.asarray(embodied) > 0
     np.testing.assert_array_equal(trust[~valid], 0.0)
@@ -35,7 +30,7 @@ def test_trust_starts_halfway_and_is_zero_where_the_prior_is_invalid(trusting):
     # The head's own logits: the same weights with the trust shut (sigmoid(-30) ~ 1e-13).
     shut = build(config)
     shut.decoder.prior_trust.bias[...] = jnp.full((1,), -30.0)
-    head = np.asarray(run(shut, _image, rgb, embodied, text)[1]["depth_logits"])
+    head = np.asarray(run(shut, image_from_text, rgb, embodied, text)[1]["depth_logits"])
     prior = jnp.where(valid, embodied, 1.0)
     prior = np.asarray(depth_to_logits(prior, config.min_depth, config.max_depth))
     expected = np.where(valid, 0.5 * prior + 0.5 * head, head)
@@ -49,16 +44,14 @@ def test_full_trust_returns_the_prior_and_none_returns_the_head(trusting):
     trust_all, trust_none = build(config), build(config)
     trust_all.decoder.prior_trust.bias[...] = jnp.full((1,), 30.0)  # sigmoid(30) = 1 - 1e-13
     trust_none.decoder.prior_trust.bias[...] = jnp.full((1,), -30.0)
-    depth_all, _ = run(trust_all, _image, rgb, embodied, text)
+    depth_all, _ = run(trust_all, image_from_text, rgb, embodied, text)
     np.testing.assert_allclose(depth_all, embodied, rtol=1e-4)
-    depth_none, aux = run(trust_none, _image, rgb, embodied, text)
-    head = config.min_depth + (config.max_depth - config.min_depth) * jax.nn.sigmoid(
-        aux["depth_logits"]
-    )
-    np.testing.assert_allclose(depth_none, head, rtol=1e-6)
-    # No trust: the depth is the head's, which the prior does not reach at all.
-    shifted, _ = run(trust_none, _image, rgb, 2.0 * embodied, text)
-    assert float(jnp.abs(shifted - depth_none).max()) > 0  # it still enters through its encoder
+    # No trust: the model without a trust head. The trust is the decoder's last parameter, so
+    # from the same seed every other weight is the same.
+    depth_none, _ = run(trust_none, image_from_text, rgb, embodied, text)
+    plain = build(model_config("tiny"))
+    depth_plain, _ = run(plain, image_from_text, rgb, embodied, text)
+    np.testing.assert_allclose(depth_none, depth_plain, rtol=1e-5)
 
 
 def test_only_the_image_branch_trains_the_trust(trusting):
@@ -66,7 +59,7 @@ def test_only_the_image_branch_trains_the_trust(trusting):
     rgb, embodied, text = _inputs(config)
 
     def image_loss(m):
-        return jnp.mean(jnp.log(_image(m, rgb, embodied, text)[0]))
+        return jnp.mean(jnp.log(image_from_text(m, rgb, embodied, text)[0]))
 
     _, grads = _grad_norms(model, image_loss)
     trust_grad = jax.tree.leaves(grads["decoder"]["prior_trust"])
