@@ -351,14 +351,13 @@ class TorchPeer:
         self.model.zero_grad(set_to_none=True)
         loss, parts = self.loss(kind, batch, eps)
         loss.backward()
-        params = [p for g in trained for p in self.groups[g]]
         frozen = self.unread_on_text_steps if kind == "text" else set()
+        params = [p for g in trained for p in self.groups[g] if p not in frozen]
         for p in params:
-            if p.grad is None and p not in frozen:
-                # Unread on this step (e.g. the skip projections on a text step): the JAX
-                # step gives them a zero gradient, which still moves Adam's moments.
+            if p.grad is None:
+                # Unread on this step (e.g. the skip projections on a text step without the
+                # freeze): the JAX step gives them a zero gradient, which still moves Adam.
                 p.grad = torch.zeros_like(p)
-        params = [p for p in params if p not in frozen]
         # torch's clip: scale = max_norm / (norm + 1e-6), capped at 1 (the JAX step's form).
         grad_norm = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         lr = float(self.learning_rate(self.step))

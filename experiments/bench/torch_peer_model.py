@@ -289,11 +289,15 @@ class DepthDecoder(nn.Module):
         if c.has_prior_trust:
             self.prior_trust = _conv(widths[-1], 1, 3, bias=True)
 
+    @staticmethod
+    def prior_valid(prior):
+        """Where the prior holds a depth [B, H, W] bool: finite and > 0, or +inf (sky)."""
+        return (torch.isfinite(prior) & (prior > 0.0)) | torch.isposinf(prior)
+
     def prior_offset(self, prior):
         """logit(prior) − initial logit [B, H, W]; 0 where invalid (as the JAX decoder)."""
-        posinf = torch.isposinf(prior)
-        valid = (torch.isfinite(prior) & (prior > 0.0)) | posinf
-        prior = torch.where(posinf, torch.full_like(prior, self.max_depth), prior)
+        valid = self.prior_valid(prior)
+        prior = torch.where(torch.isposinf(prior), torch.full_like(prior, self.max_depth), prior)
         span = self.max_depth - self.min_depth
         shifted = torch.where(valid, prior - self.min_depth, torch.zeros_like(prior))
         fraction = torch.clamp(shifted / span, 1e-4, 0.999)
@@ -309,9 +313,8 @@ class DepthDecoder(nn.Module):
             x = self.stages[level](x)
         logits = self.depth_head(x)[:, 0]  # [B, H, W]
         if prior is not None and self.has_prior_trust:
-            posinf = torch.isposinf(prior)
-            valid = (torch.isfinite(prior) & (prior > 0.0)) | posinf
-            trust = torch.sigmoid(self.prior_trust(x)[:, 0]) * valid.to(logits.dtype)
+            valid = self.prior_valid(prior).to(logits.dtype)
+            trust = torch.sigmoid(self.prior_trust(x)[:, 0]) * valid
             prior_logits = self.initial_logit + self.prior_offset(prior)
             logits = trust * prior_logits + (1.0 - trust) * logits
         elif prior is not None:
