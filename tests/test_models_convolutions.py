@@ -148,9 +148,9 @@ def test_depthwise_shifted_form_equals_the_grouped_convolution_and_its_gradients
     np.testing.assert_allclose(conv(x), _reference_conv(x, kernel, groups=7), atol=1e-5)
 
 
-@pytest.mark.parametrize("out_channels", [1, 5, 8, 12])
+@pytest.mark.parametrize("out_channels", [1, 3, 4, 12])
 def test_conv3x3_both_paths_have_nnx_convs_parameters_values_and_gradients(out_channels):
-    # 8 and 12 output channels take the im2col matmul, 1 and 5 conv_general_dilated.
+    # From 4 input channels: 1 and 3 outputs take the tap-outputs form, 4 and 12 im2col.
     init = nnx.initializers.constant(0.25)
     conv = Conv3x3(4, out_channels, bias_init=init, rngs=nnx.Rngs(2))
     twin = nnx.Conv(4, out_channels, kernel_size=(3, 3), bias_init=init, rngs=nnx.Rngs(2))
@@ -160,6 +160,20 @@ def test_conv3x3_both_paths_have_nnx_convs_parameters_values_and_gradients(out_c
     np.testing.assert_allclose(conv(x), twin(x), atol=1e-5)
     bias = jnp.asarray(RNG.normal(size=(out_channels,)), jnp.float32)
     _assert_matches(convolutions.conv3x3, _reference_conv, x, (conv.kernel[...], bias))
+
+
+@pytest.mark.parametrize("form", ["tap_outputs_conv3x3", "im2col_conv3x3"])
+@pytest.mark.parametrize("shape", [(2, 6, 10, 8, 2), (1, 1, 1, 3, 5), (3, 2, 9, 17, 1)])
+def test_each_dense_form_equals_the_convolution_and_its_gradients(form, shape):
+    # Each form alone, whichever conv3x3 would pick, down to 1x1 images (every tap but the
+    # centre falls outside).
+    b, h, w, c, o = shape
+    rng = np.random.default_rng(sum(shape))
+    x = jnp.asarray(rng.normal(size=(b, h, w, c)), jnp.float32)
+    kernel = jnp.asarray(rng.normal(size=(3, 3, c, o)), jnp.float32)
+    _assert_matches(getattr(convolutions, form), _reference_conv, x, (kernel,))
+    # Under jit too, as the train steps run it (the tap form's backward is written out).
+    _assert_matches(jax.jit(getattr(convolutions, form)), _reference_conv, x, (kernel,))
 
 
 @contextlib.contextmanager

@@ -15,10 +15,13 @@ process; numbers in docs/results.md):
   multiply-adds; their kernel gradient, which XLA computes from nine materialised shifted copies
   of the input, comes from a native kernel on one CPU device
   (``ed_jax/models/depthwise_kernel_grad.py``): forward + backward 1.6-2.8x faster again;
-- a dense 3x3 convolution with at least 8 output channels as one matmul over the nine taps
-  stacked along the channels (im2col) is, alone, between 0.8x and 1.3x the speed of
-  ``conv_general_dilated``, but makes both train steps 2-4 % faster; with fewer output
-  channels the matmul is a skinny matrix-vector product and stays off.
+- a dense 3x3 convolution shifts the narrower of its two sides: with fewer outputs than inputs
+  (the depth head's 8 → 1 or 2 channels, every Restormer downsample's C → C/2) one matmul to
+  the nine taps' products and their shifted sum (:func:`tap_outputs_conv3x3`, 3-4x faster than
+  ``conv_general_dilated`` at the head's 96×320×8 → 1 or 2), otherwise one matmul over the nine
+  taps stacked along the channels (:func:`im2col_conv3x3`, 1.3-2x faster). Both steps of
+  ``small``: text 1.11x, image 1.26x faster than with ``conv_general_dilated`` below 8 output
+  channels (the previous rule).
 """
 
 from __future__ import annotations
@@ -26,7 +29,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import nnx
-from jax import lax
 
 from ed_jax.models import depthwise_kernel_grad
 
@@ -138,10 +140,6 @@ class DepthwiseConv3x3(nnx.Module):
         return depthwise_conv3x3(x, self.kernel[:, :, 0, :])
 
 
-#: Below this many output channels :class:`Conv3x3` keeps ``conv_general_dilated``.
-IM2COL_MIN_OUT_CHANNELS = 8
-
-
 class Conv3x3(nnx.Module):
     """3x3 convolution, stride 1, zero 'SAME' padding: [B, H, W, C_in] → [B, H, W, C_out].
 
@@ -181,14 +179,81 @@ def im2col_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
     return out.reshape(b, h, w, out_channels)
 
 
+def _taps_kernel(kernel: jax.Array) -> jax.Array:
+    """HWIO kernel [3, 3, C_in, C_out] → [C_in, 9·C_out], tap-major (i, j, o) along the columns."""
+    channels, out_channels = kernel.shape[2:]
+    return kernel.reshape(9, channels, out_channels).transpose(1, 0, 2).reshape(channels, -1)
+
+
+def _sum_shifted_taps(taps: jax.Array, out_channels: int) -> jax.Array:
+    """[B, H, W, 9·C_out] per-tap products → [B, H, W, C_out]: output pixel (y, x) adds tap
+    (i, j)'s product at input pixel (y + i − 1, x + j − 1), zero outside the image."""
+    _, h, w, _ = taps.shape
+    padded = jnp.pad(taps, _PAD_HW)
+    out = None
+    for i in range(3):
+        for j in range(3):
+            tap = 3 * i + j
+            term = padded[:, i : i + h, j : j + w, tap * out_channels : (tap + 1) * out_channels]
+            out = term if out is None else out + term
+    return out
+
+
+def _spread_shifted_taps(g: jax.Array) -> jax.Array:
+    """The transpose of :func:`_sum_shifted_taps`: g [B, H, W, C_out] → [B, H, W, 9·C_out],
+    tap (i, j) holding g shifted by (1 − i, 1 − j) (zero where it leaves the image)."""
+    _, h, w, _ = g.shape
+    padded = jnp.pad(g, _PAD_HW)
+    return jnp.concatenate(
+        [padded[:, 2 - i : 2 - i + h, 2 - j : 2 - j + w, :] for i in range(3) for j in range(3)],
+        axis=-1,
+    )
+
+
+@jax.custom_vjp
+def tap_outputs_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """3x3 'SAME' convolution as one matmul to the nine taps' products, then their shifted sum:
+    x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO) → [B, H, W, C_out].
+
+    The transpose of im2col: it shifts 9·C_out product channels instead of 9·C_in input ones,
+    so it reads and writes less wherever C_out < C_in (the depth head's 8 → 1 or 2, every
+    Restormer downsample's C → C/2). The backward pass is written out, as two matmuls
+    against the shifted output gradient: XLA's own transpose of the channel slices is 2-4x
+    slower.
+    """
+    b, h, w, channels = x.shape
+    out_channels = kernel.shape[-1]
+    taps = (x.reshape(-1, channels) @ _taps_kernel(kernel)).reshape(b, h, w, 9 * out_channels)
+    return _sum_shifted_taps(taps, out_channels)
+
+
+def _tap_outputs_forward(x, kernel):
+    return tap_outputs_conv3x3(x, kernel), (x, kernel)
+
+
+def _tap_outputs_backward(residuals, g):
+    x, kernel = residuals
+    channels, out_channels = kernel.shape[2:]
+    g_taps = _spread_shifted_taps(g).reshape(-1, 9 * out_channels)  # [B·H·W, 9·C_out]
+    dx = (g_taps @ _taps_kernel(kernel).T).reshape(x.shape)
+    d_taps_kernel = x.reshape(-1, channels).T @ g_taps  # [C_in, 9·C_out]
+    dkernel = d_taps_kernel.reshape(channels, 9, out_channels).transpose(1, 0, 2)
+    return dx, dkernel.reshape(kernel.shape)
+
+
+tap_outputs_conv3x3.defvjp(_tap_outputs_forward, _tap_outputs_backward)
+
+
 def conv3x3(x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None) -> jax.Array:
     """:class:`Conv3x3`'s computation: x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO),
-    bias [C_out] or None → [B, H, W, C_out]; :func:`im2col_conv3x3` from
-    ``IM2COL_MIN_OUT_CHANNELS`` output channels on, ``conv_general_dilated`` below."""
-    if kernel.shape[-1] >= IM2COL_MIN_OUT_CHANNELS:
-        out = im2col_conv3x3(x, kernel)
+    bias [C_out] or None → [B, H, W, C_out].
+
+    :func:`tap_outputs_conv3x3` where C_out < C_in, :func:`im2col_conv3x3` otherwise: each
+    shifts the narrower side. Both beat ``conv_general_dilated`` forward + backward at every
+    shape of ``small`` (``python -m experiments.bench.convolutions``).
+    """
+    if kernel.shape[-1] < kernel.shape[-2]:
+        out = tap_outputs_conv3x3(x, kernel)
     else:
-        out = lax.conv_general_dilated(
-            x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-        )
+        out = im2col_conv3x3(x, kernel)
     return out if bias is None else out + bias

@@ -10,8 +10,9 @@ kinds, at the shapes the ``small`` preset runs them (96×320 images):
   ``depthwise_conv3x3``, differentiated by XLA (``shifted_multiply_adds``) and with the native
   kernel gradient of ``ed_jax.models.depthwise_kernel_grad`` (``native_kernel_grad``, where
   it is usable: one CPU device);
-- ``dense3x3``: ``conv_general_dilated`` against ``im2col_conv3x3`` (``conv3x3`` takes
-  im2col from ``IM2COL_MIN_OUT_CHANNELS`` output channels on).
+- ``dense3x3``: ``conv_general_dilated`` against ``im2col_conv3x3`` and
+  ``tap_outputs_conv3x3`` (``conv3x3`` takes the tap-outputs form where C_out < C_in, im2col
+  otherwise).
 
 Each row also gives the largest relative difference of the gradients from the first form's.
 """
@@ -35,9 +36,12 @@ _NHWC = ("NHWC", "HWIO", "NHWC")
 POINTWISE_SHAPES = [(24, 80, 24, 126), (24, 80, 63, 24), (12, 40, 48, 254), (48, 160, 8, 32)]
 DEPTHWISE_SHAPES = [(24, 80, 126), (12, 40, 254), (48, 160, 16)]
 DENSE_SHAPES = [
-    (96, 320, 8, 1),
-    (96, 320, 3, 8),
-    (48, 160, 8, 32),
+    (96, 320, 8, 1),  # depth head (text branch)
+    (96, 320, 8, 2),  # depth head + prior trust (image branch)
+    (96, 320, 8, 4),  # RGB encoder's first downsample
+    (48, 160, 16, 6),
+    (96, 320, 3, 8),  # RGB patch embedding
+    (48, 160, 8, 32),  # decoder upsamples
     (24, 80, 24, 32),
     (12, 40, 48, 96),
 ]
@@ -95,7 +99,11 @@ def main(argv=None) -> int:
         row = _time_forms(forms, x, normal((3, 3, 1, c), 1), args.runs)
         out["depthwise"].append({"shape": [b, h, w, c], **row})
     for h, w, c, o in DENSE_SHAPES:
-        forms = {"conv_general_dilated": _xla_conv, "im2col": convolutions.im2col_conv3x3}
+        forms = {
+            "conv_general_dilated": _xla_conv,
+            "im2col": convolutions.im2col_conv3x3,
+            "tap_outputs": convolutions.tap_outputs_conv3x3,
+        }
         kernel = 0.1 * normal((3, 3, c, o), 1)
         row = _time_forms(forms, normal((b, h, w, c), 0), kernel, args.runs)
         out["dense3x3"].append({"shape": [b, h, w, c, o], **row})
