@@ -264,3 +264,28 @@ def test_the_peer_blends_with_the_prior_trust_as_jax_does(setup):
             torch.from_numpy(np.array(sigma)),
         )
     np.testing.assert_allclose(peer_depth.numpy(), np.asarray(depth), rtol=1e-4)
+
+
+def test_bench_interleaves_the_jax_and_peer_steps_and_reports_each_rounds_ratio(monkeypatch):
+    # Structure only, on tiny (no timing is asserted): both step kinds, the peer's medians, one
+    # ratio per round, and the runners really taken in turn, round by round.
+    from experiments.bench import train as bench_train
+
+    calls = []
+    real = bench_train.interleaved_step_times
+
+    def spy(runners, kind, **kwargs):
+        wrapped = {
+            name: (lambda k, name=name, run=run: (calls.append((name, k)), run(k))[1])
+            for name, run in runners.items()
+        }
+        return real(wrapped, kind, **kwargs)
+
+    monkeypatch.setattr(bench_train, "interleaved_step_times", spy)
+    out = bench_train.bench("tiny", 1, 2, None, rounds=3, profile=False, peer=torch_peer)
+    for kind in ("text", "image"):
+        assert len(out[kind]["ratio_torch_over_jax_per_round"]) == 3
+        assert out[kind]["step_ms_median"] > 0 and out["peer"]["steps"][kind]["step_ms_median"] > 0
+        # Each round: 2 warm-up + 2 timed steps of JAX, then the same of the peer.
+        taken = [name for name, k in calls if k == kind]
+        assert taken == (["jax"] * 4 + ["peer"] * 4) * 3

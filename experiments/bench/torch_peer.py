@@ -396,35 +396,27 @@ def _count_a_step(optimizer: torch.optim.Adam, frozen: set) -> None:
 # ------------------------------------------------------------------ timing
 
 
-def benchmark(
+def step_runner(
     config: ModelConfig,
     params,
     batch: dict,
     *,
-    kinds: tuple[str, ...],
-    repeats: int,
     optimizer_config: OptimizerConfig,
     loss_config: LossConfig,
     learning_rate: Callable[[int], float],
     threads: int,
-    warmup: int = 2,
-) -> dict:
-    """Median wall ms of each peer train step on ``batch`` (after ``warmup`` untimed steps).
+) -> tuple[dict, Callable[[str], None]]:
+    """The peer, ready to be timed step by step beside the JAX steps.
 
     Args:
         config, params, optimizer_config, loss_config, learning_rate: as :class:`TorchPeer`.
-        batch: the JAX bench's host batch (NHWC numpy); converted to tensors once, untimed.
-        kinds: the steps to time, in order ("text", "image").
-        repeats: timed steps per kind.
+        batch: the JAX bench's host batch (NHWC numpy); converted to tensors once, here.
         threads: ``torch.set_num_threads`` (intra-op threads; the JAX CPU client uses every core).
 
     Returns:
-        {"torch_version", "threads", "mkldnn", "steps": {kind: {"step_ms_median",
-        "images_per_s"}}}.
+        ({"torch_version", "threads", "mkldnn", "omp_wait_policy"}, run) where ``run(kind)``
+        takes one train step ("text" or "image") and returns when it has finished.
     """
-    import statistics
-    import time
-
     torch.set_num_threads(threads)
     peer = TorchPeer(
         config,
@@ -434,27 +426,16 @@ def benchmark(
         learning_rate=learning_rate,
     )
     tensors = {k: torch.from_numpy(np.array(v)) for k, v in batch.items()}
-    batch_size = int(tensors["depth"].shape[0])
-    out = {
+    info = {
         "torch_version": torch.__version__,
         "threads": torch.get_num_threads(),
         "mkldnn": bool(torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled),
         # OpenMP threads spin while waiting by default: on a machine busier than its cores
         # the 2-thread steps then run 3-15x slower; OMP_WAIT_POLICY=PASSIVE avoids that.
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
-        "steps": {},
     }
-    for kind in kinds:
-        for _ in range(warmup):
-            peer.train_step(kind, tensors)
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            peer.train_step(kind, tensors)  # ends in .item(): the step has finished
-            times.append(time.perf_counter() - start)
-        median = statistics.median(times)
-        out["steps"][kind] = {
-            "step_ms_median": round(median * 1e3, 1),
-            "images_per_s": round(batch_size / median, 2),
-        }
-    return out
+
+    def run(kind: str) -> None:
+        peer.train_step(kind, tensors)  # ends in .item(): the step has finished
+
+    return info, run

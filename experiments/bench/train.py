@@ -3,10 +3,13 @@
 ``--peer torch`` also times the same two steps in PyTorch eager
 (``experiments/bench/torch_peer.py``, the ``parity`` extra: ``pip install torch==2.13.0``) on
 the same batch and parameters, and adds ``peer`` (its step ms) and
-``step_ms_ratio_torch_over_jax`` (> 1: the JAX step is faster) to the JSON.
+``step_ms_ratio_torch_over_jax`` (> 1: the JAX step is faster) to the JSON. The two take
+``--rounds`` rounds of ``--repeats`` steps in turn, so that the machine's drift (tens of
+percent within a minute on a shared VM) reaches both alike; each step also reports its
+``ratio_torch_over_jax_per_round``.
 
-Prints JSON: compile seconds of each step, step ms (median of repeated runs after
-warm-up), images/s, FLOPs per step from XLA's cost analysis, achieved GFLOP/s,
+Prints JSON: compile seconds of each step, step ms (median of all timed runs, each round after
+two warm-up steps), images/s, FLOPs per step from XLA's cost analysis, achieved GFLOP/s,
 the machine's measured f32 matmul peak (2048² matmul under jit) and the achieved
 fraction of it, with ``os.cpu_count()``. It also measures memory bandwidth and
 reports XLA's bytes accessed per step, so the roofline bound (min(peak,
@@ -246,6 +249,7 @@ def bench(
     repeats: int,
     compiler_options: dict | None,
     *,
+    rounds: int = 1,
     profile: bool = True,
     breakdown: bool = False,
     peer=None,
@@ -278,61 +282,106 @@ def bench(
     batch = jax.device_put(batch)
     out = {}
     kinds = ["text", "image"] if config.uses_text else ["image"]
+    compiled_steps = {}
     for kind in kinds:
         fn = getattr(fns, kind)
         t = time.perf_counter()
         lowered = fn.lower(state, batch)
         compiled = lowered.compile(compiler_options=compiler_options)
         compile_s = time.perf_counter() - t
-        flops = _cost(compiled, "flops")
-        bytes_accessed = _cost(compiled, "bytes accessed")
-        # Donation consumes the state: keep feeding the returned one.
-        state, m = compiled(state, batch)
-        jax.block_until_ready(m)
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            state, m = compiled(state, batch)
-            jax.block_until_ready(m)
-            times.append(time.perf_counter() - t)
-        median = statistics.median(times)
+        compiled_steps[kind] = compiled
         out[kind] = {
             "compile_s": round(compile_s, 2),
-            "step_ms_median": round(median * 1e3, 1),
-            "images_per_s": round(batch_size / median, 2),
-            "flops_per_step": flops,
-            "achieved_gflops": round(flops / median / 1e9, 2) if flops else None,
-            "bytes_accessed_per_step": bytes_accessed,
-            # FLOPs per byte of memory traffic (XLA's estimate): below peak / bandwidth the
-            # step is memory-bound, whatever the matmul peak.
-            "arithmetic_intensity": round(flops / bytes_accessed, 2)
-            if flops and bytes_accessed
-            else None,
+            "flops_per_step": _cost(compiled, "flops"),
+            "bytes_accessed_per_step": _cost(compiled, "bytes accessed"),
         }
-        if profile:
 
-            def run(compiled=compiled):
-                nonlocal state
-                state, m = compiled(state, batch)
-                jax.block_until_ready(m)
+    def run_jax(kind: str) -> None:
+        nonlocal state
+        # Donation consumes the state: keep feeding the returned one.
+        state, m = compiled_steps[kind](state, batch)
+        jax.block_until_ready(m)
 
-            out[kind]["op_time_fraction"] = op_time_fraction(compiled, run)
-    if breakdown and config.uses_text and config.use_esd and config.use_eff:
-        # A fresh model: the steps donated the arrays the first one shared with the state.
-        out["modules"] = module_breakdown(config, init_model(config, 0), batch)
+    runners = {"jax": run_jax}
     if peer is not None:
-        out["peer"] = peer.benchmark(
+        peer_info, runners["peer"] = peer.step_runner(
             config,
             peer_params,
             host_batch,
-            kinds=tuple(kinds),
-            repeats=repeats,
             optimizer_config=train_state.OptimizerConfig(),
             loss_config=LossConfig(),
             learning_rate=_python_lr,
             threads=os.cpu_count() or 1,
         )
+        out["peer"] = {**peer_info, "steps": {}}
+    for kind in kinds:
+        times = interleaved_step_times(runners, kind, rounds=rounds, repeats=repeats)
+        median = statistics.median(times["jax"])
+        flops, bytes_accessed = out[kind]["flops_per_step"], out[kind]["bytes_accessed_per_step"]
+        out[kind].update(
+            {
+                "step_ms_median": round(median * 1e3, 1),
+                "images_per_s": round(batch_size / median, 2),
+                "achieved_gflops": round(flops / median / 1e9, 2) if flops else None,
+                # FLOPs per byte of memory traffic (XLA's estimate): below peak / bandwidth the
+                # step is memory-bound, whatever the matmul peak.
+                "arithmetic_intensity": round(flops / bytes_accessed, 2)
+                if flops and bytes_accessed
+                else None,
+            }
+        )
+        if peer is not None:
+            peer_median = statistics.median(times["peer"])
+            out["peer"]["steps"][kind] = {
+                "step_ms_median": round(peer_median * 1e3, 1),
+                "images_per_s": round(batch_size / peer_median, 2),
+            }
+            out[kind]["ratio_torch_over_jax_per_round"] = [
+                round(statistics.median(p) / statistics.median(j), 3)
+                for p, j in zip(
+                    _chunks(times["peer"], repeats), _chunks(times["jax"], repeats), strict=True
+                )
+            ]
+        if profile:
+            out[kind]["op_time_fraction"] = op_time_fraction(
+                compiled_steps[kind], functools.partial(run_jax, kind)
+            )
+    if breakdown and config.uses_text and config.use_esd and config.use_eff:
+        # A fresh model: the steps donated the arrays the first one shared with the state.
+        out["modules"] = module_breakdown(config, init_model(config, 0), batch)
     return out
+
+
+def interleaved_step_times(
+    runners: dict, kind: str, *, rounds: int, repeats: int, warmup: int = 2
+) -> dict[str, list[float]]:
+    """Wall seconds of ``repeats`` timed steps of ``kind`` per runner, in ``rounds`` rounds that
+    take the runners in turn (each round starts with ``warmup`` untimed steps).
+
+    On a shared VM the machine's speed drifts by tens of percent within a minute; taking the
+    JAX steps and the peer's in alternating rounds exposes both to the same drift, so their
+    ratio (per round, and of the medians) stays fair where the absolute times do not.
+
+    Args:
+        runners: {name: run(kind)}, each taking one step and returning when it has finished.
+
+    Returns:
+        {name: [seconds] × (rounds · repeats)}, round by round.
+    """
+    times = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            for _ in range(warmup):
+                run(kind)
+            for _ in range(repeats):
+                start = time.perf_counter()
+                run(kind)
+                times[name].append(time.perf_counter() - start)
+    return times
+
+
+def _chunks(values: list, size: int) -> list[list]:
+    return [values[i : i + size] for i in range(0, len(values), size)]
 
 
 def _python_lr(step: int) -> float:
@@ -365,7 +414,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", default="small", help="model preset")
     parser.add_argument("--batch-size", type=cli.positive_int, default=8)
-    parser.add_argument("--repeats", type=cli.positive_int, default=5)
+    parser.add_argument(
+        "--repeats", type=cli.positive_int, default=5, help="timed steps per round and kind"
+    )
+    parser.add_argument(
+        "--rounds",
+        type=cli.positive_int,
+        default=5,
+        help="timing rounds; with --peer, the JAX and peer steps take them in turn",
+    )
     parser.add_argument(
         "--fast-compile", action="store_true", help="XLA CPU backend optimisation level 0"
     )
@@ -409,6 +466,7 @@ def main(argv=None) -> int:
             args.batch_size,
             args.repeats,
             options,
+            rounds=args.rounds,
             profile=not args.no_profile,
             breakdown=args.breakdown,
             peer=peer,
