@@ -36,7 +36,9 @@ absent from the split) and ``"per_class_images"`` (images holding each class). S
 results also hold ``"uncertainty"`` (AUSE and AURG of the latent-sample std for abs_rel and
 rmse; ``ed_jax.eval.sparsification``, docs/uncertainty.md) and, for models with text,
 ``"text_branch"`` (the metrics of the depth decoded from the text's posterior mean alone) and
-``"text_swapped"`` (the model's metrics when each example reads the next example's text).
+``"text_swapped"`` (the model's metrics when each example reads the next example's text), and
+``"text_branch_swapped"`` (the text branch decoded from the next example's text: against
+``"text_branch"``, what the sentences tell about their own image).
 
 Real KITTI frames with LiDAR (raw and object layouts under ROOT, as ``embodied_eval`` finds
 them)::
@@ -230,6 +232,13 @@ def main(argv=None) -> int:
             print(
                 f"{split} text branch alone (z = mu): abs_rel {text['abs_rel']:.4f} rmse "
                 f"{text['rmse']:.3f} d1 {text['d1']:.4f}"
+            )
+        if "text_branch_swapped" in result:
+            other = result["text_branch_swapped"]
+            print(
+                f"{split} text branch alone from the next example's text: abs_rel "
+                f"{other['abs_rel']:.4f} silog {other['silog']:.2f} (own text: silog "
+                f"{result['text_branch']['silog']:.2f})"
             )
         if "text_swapped" in result:
             swapped = result["text_swapped"]

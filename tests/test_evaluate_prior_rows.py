@@ -74,6 +74,9 @@ def test_synthetic_evaluation_has_the_prior_row_and_per_class(trained, tmp_path)
     # sentences, so the scores move (the sampler reads the text's mu and sigma).
     assert set(result["text_swapped"]) == set(METRIC_NAMES)
     assert result["text_swapped"] != pytest.approx(result["metrics"], rel=1e-9)
+    # The text branch from the next example's sentences: same images, other latents.
+    assert set(result["text_branch_swapped"]) == set(METRIC_NAMES)
+    assert result["text_branch_swapped"] != pytest.approx(result["text_branch"], rel=1e-9)
 
 
 @pytest.mark.slow

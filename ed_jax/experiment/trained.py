@@ -86,7 +86,10 @@ def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray
       the metrics of the depth decoded from the text's posterior mean alone (z = mu), and
       ``"text_swapped"``: the image branch's metrics when every example reads the text
       feature of the next example of the split (a cyclic shift by one). Close to
-      ``metrics``, it says the image branch barely reads its sentences.
+      ``metrics``, it says the image branch barely reads its sentences. And
+      ``"text_branch_swapped"``: the text branch decoded from the next example's sentences;
+      set against ``"text_branch"`` (the same images, their own sentences) it measures how
+      much the sentences tell about their own image (equal: nothing).
     """
     config = run.config
     protocol = get_protocol(config.data.eval_protocol)
@@ -106,7 +109,13 @@ def uncertainty_and_text_scores(run: Run, state, arrays: dict, preds: np.ndarray
         if len(arrays["text_feature"]) > 1:
             # Another example's sentences, still from the same distribution (a zero or random
             # feature would measure a feature the model never saw instead).
-            swapped = dict(arrays, text_feature=np.roll(arrays["text_feature"], 1, axis=0))
-            swapped_depth = predictor.image_depth(state, swapped)
+            other_text = np.roll(arrays["text_feature"], 1, axis=0)
+            swapped_depth = predictor.image_depth(state, dict(arrays, text_feature=other_text))
             out["text_swapped"] = evaluate_batch(protocol, swapped_depth, arrays["depth"]).result()
+            other_text_depth = predictor.text_depth(
+                state, other_text, None, arrays.get("embodied_depth")
+            )
+            out["text_branch_swapped"] = evaluate_batch(
+                protocol, other_text_depth, arrays["depth"]
+            ).result()
     return out
