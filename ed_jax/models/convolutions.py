@@ -170,13 +170,19 @@ def im2col_conv3x3(x: jax.Array, kernel: jax.Array) -> jax.Array:
     x [B, H, W, C_in], kernel [3, 3, C_in, C_out] (HWIO) → [B, H, W, C_out]."""
     b, h, w, channels = x.shape
     out_channels = kernel.shape[-1]
+    out = _im2col_patches(x) @ kernel.reshape(9 * channels, out_channels)
+    return out.reshape(b, h, w, out_channels)
+
+
+def _im2col_patches(x: jax.Array) -> jax.Array:
+    """x [B, H, W, C] → [B·H·W, 9·C]: tap (i, j) holds x shifted by (i − 1, j − 1) (zero
+    outside the image), tap-major (i, j, c), the order of kernel.reshape(9·C, C_out)."""
+    _, h, w, channels = x.shape
     padded = jnp.pad(x, _PAD_HW)
-    # [B, H, W, 9·C_in], tap-major (i, j, c): the order of kernel.reshape(9·C_in, C_out).
     patches = jnp.concatenate(
         [padded[:, i : i + h, j : j + w, :] for i in range(3) for j in range(3)], axis=-1
     )
-    out = patches.reshape(-1, 9 * channels) @ kernel.reshape(9 * channels, out_channels)
-    return out.reshape(b, h, w, out_channels)
+    return patches.reshape(-1, 9 * channels)
 
 
 def _taps_kernel(kernel: jax.Array) -> jax.Array:
@@ -197,17 +203,6 @@ def _sum_shifted_taps(taps: jax.Array, out_channels: int) -> jax.Array:
             term = padded[:, i : i + h, j : j + w, tap * out_channels : (tap + 1) * out_channels]
             out = term if out is None else out + term
     return out
-
-
-def _spread_shifted_taps(g: jax.Array) -> jax.Array:
-    """The transpose of :func:`_sum_shifted_taps`: g [B, H, W, C_out] → [B, H, W, 9·C_out],
-    tap (i, j) holding g shifted by (1 − i, 1 − j) (zero where it leaves the image)."""
-    _, h, w, _ = g.shape
-    padded = jnp.pad(g, _PAD_HW)
-    return jnp.concatenate(
-        [padded[:, 2 - i : 2 - i + h, 2 - j : 2 - j + w, :] for i in range(3) for j in range(3)],
-        axis=-1,
-    )
 
 
 @jax.custom_vjp
@@ -234,11 +229,14 @@ def _tap_outputs_forward(x, kernel):
 def _tap_outputs_backward(residuals, g):
     x, kernel = residuals
     channels, out_channels = kernel.shape[2:]
-    g_taps = _spread_shifted_taps(g).reshape(-1, 9 * out_channels)  # [B·H·W, 9·C_out]
-    dx = (g_taps @ _taps_kernel(kernel).T).reshape(x.shape)
-    d_taps_kernel = x.reshape(-1, channels).T @ g_taps  # [C_in, 9·C_out]
-    dkernel = d_taps_kernel.reshape(channels, 9, out_channels).transpose(1, 0, 2)
-    return dx, dkernel.reshape(kernel.shape)
+    # Tap (i, j)'s product at pixel p reached the output at p − (i − 1, j − 1), so its gradient
+    # is g shifted the other way: im2col's patches of g against the flipped kernel's taps.
+    flipped = kernel[::-1, ::-1]
+    g_patches = _im2col_patches(g)  # [B·H·W, 9·C_out]
+    dx = (g_patches @ _taps_kernel(flipped).T).reshape(x.shape)
+    d_flipped = x.reshape(-1, channels).T @ g_patches  # [C_in, 9·C_out], the flipped taps
+    d_flipped = d_flipped.reshape(channels, 9, out_channels).transpose(1, 0, 2)
+    return dx, d_flipped.reshape(kernel.shape)[::-1, ::-1]
 
 
 tap_outputs_conv3x3.defvjp(_tap_outputs_forward, _tap_outputs_backward)
