@@ -50,8 +50,11 @@ them)::
 Any trained run, inputs built as ``ed_jax.predict.DepthEstimator`` builds them (the frame's
 calibration with the nominal plane), scored against the projected LiDAR with the Eigen
 protocol (Garg crop, 1e-3–80 m; ``data_pipelines.kitti.run_frames_evaluation``). The JSON has
-``"model"`` and ``"embodied_prior"`` ({metric: per-image mean}) and ``"frames"`` (each frame's
-id and both metric dicts).
+``"model"`` and ``"embodied_prior"`` ({metric: per-image mean}), ``"per_class"`` and
+``"embodied_prior_per_class"`` ({class: abs_rel} on the pixels of each class of the labels the
+inputs were built from: the segmenter's or the label files', not ground truth),
+``"per_class_images"``, and ``"frames"`` (each frame's id, both metric dicts and both per-class
+dicts).
 """
 
 from __future__ import annotations
@@ -167,6 +170,14 @@ def main(argv=None) -> int:
                 f"abs_rel {metrics['abs_rel']:.4f} rmse {metrics['rmse']:.3f} "
                 f"d1 {metrics['d1']:.4f}"
             )
+        prior_classes = result["embodied_prior_per_class"] or {}
+        cells = [
+            f"{name} {value:.3f}"
+            + (f" / {prior_classes[name]:.3f}" if prior_classes.get(name) is not None else "")
+            for name, value in result["per_class"].items()
+            if value is not None
+        ]
+        print("kitti_frames per class abs_rel, model / prior: " + ", ".join(cells))
         print(f"-> {out}")
         return 0
     if dataset != "ddad":

@@ -122,6 +122,26 @@ def test_kitti_frames_score_the_model_and_its_prior_against_the_lidar(trained, t
     model = compute_depth_metrics(np.clip(prediction.depth, 1e-3, 80.0)[valid], gt[valid])
     assert record["model"] == pytest.approx(model, rel=1e-6)
 
+    # Per class on the labels the inputs were built from: the frame's road by hand, and the
+    # pooled value the mean over the frames that hold the class.
+    road = valid & (labels == 7)
+    road_rel = np.abs(np.clip(prediction.depth, 1e-3, 80.0) - gt)[road] / gt[road]
+    assert record["per_class"]["road"] == pytest.approx(float(np.mean(road_rel)), rel=1e-5)
+    prior_rel = np.abs(np.clip(prediction.embodied_depth, 1e-3, 80.0) - gt)[road] / gt[road]
+    assert record["embodied_prior_per_class"]["road"] == pytest.approx(
+        float(np.mean(prior_rel)), rel=1e-5
+    )
+    for key in ("per_class", "embodied_prior_per_class"):
+        assert list(result[key]) == list(EVAL_CLASS_NAMES)
+        for name in EVAL_CLASS_NAMES:
+            values = [f[key][name] for f in result["frames"] if f[key][name] is not None]
+            assert result["per_class_images"][name] == len(values)
+            if values:
+                assert result[key][name] == pytest.approx(np.mean(values))
+            else:
+                assert result[key][name] is None
+    assert result["per_class_images"]["road"] == 9 and result["per_class_images"]["person"] > 0
+
 
 def test_kitti_frames_options_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="--kitti-root is required"):

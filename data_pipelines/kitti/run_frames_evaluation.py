@@ -14,6 +14,11 @@ trained on KITTI Eigen), and the prediction resized back to the image. The embod
 is the embodied depth the network read (at its input size, resized to the image by nearest
 neighbour, as ``Prediction.embodied_depth``), scored with the same protocol, so the two rows
 say whether the network improves on its own input on frames it never saw.
+
+Per class (``ed_jax.eval.per_class``: road, sidewalk, building, ...), both rows are also scored
+on the pixels of each class of the labels the inputs were built from: the segmenter's, not
+ground truth, so a class's number mixes its pixels with the segmenter's mistakes. It still says
+where on real frames the network loses to its prior.
 """
 
 from __future__ import annotations
@@ -27,12 +32,24 @@ from ed_jax.embodied.plane_choice import KITTI_CAMERA_HEIGHT
 from ed_jax.errors import InputError
 from ed_jax.eval.crops import crop_mask
 from ed_jax.eval.metrics import MetricAverager
+from ed_jax.eval.per_class import EVAL_CLASS_NAMES, score_per_class
 from ed_jax.eval.protocols import KITTI_GARG_FULL, evaluate_image
 from ed_jax.eval.sparsification import protocol_sparsification
 from ed_jax.predict import DepthEstimator, image_segmenter
 
 #: The protocol of this evaluation (Garg crop, full-resolution ground truth, 1e-3–80 m).
 FRAMES_PROTOCOL = KITTI_GARG_FULL
+
+
+def mean_over_frames(per_frame: list[dict]) -> tuple[dict, dict]:
+    """({class: mean abs_rel over the frames that hold it, or None}, {class: frames}) of
+    per-frame ``{class: abs_rel or None}`` dicts (the per-image protocol of ``per_class``)."""
+    means, counts = {}, {}
+    for name in EVAL_CLASS_NAMES:
+        values = [frame[name] for frame in per_frame if frame[name] is not None]
+        means[name] = sum(values) / len(values) if values else None
+        counts[name] = len(values)
+    return means, counts
 
 
 def frames_segmenter(kitti_root, *, labels_root=None, segmenter: str | None = None):
@@ -73,9 +90,12 @@ def evaluate_frames_workdir(
       "num_frames", "model": {metric: per-image mean}, "embodied_prior": {metric: per-image
       mean} (null for a model without embodied depth), "uncertainty" (AUSE / AURG of the
       latent-sample std for abs_rel and rmse, ``ed_jax.eval.sparsification``: per frame,
-      then averaged), "frames": [{"id", "group",
-      "ground_truth", "model", "embodied_prior"}], "skipped": [{"id", "reason"}]} (frames
-      with no valid LiDAR pixel in the crop are skipped).
+      then averaged), "per_class" and "embodied_prior_per_class" ({class: abs_rel, per-image
+      mean over the frames holding the class in the labels the inputs were built from, or
+      None}; the prior's null without embodied depth), "per_class_images" ({class: frames}),
+      "frames": [{"id", "group", "ground_truth", "model", "embodied_prior", "per_class",
+      "embodied_prior_per_class"}], "skipped": [{"id", "reason"}]} (frames with no valid
+      LiDAR pixel in the crop are skipped).
 
     Raises:
       InputError: a bad root, label folder or segmenter, a workdir without a checkpoint, or
@@ -108,6 +128,12 @@ def evaluate_frames_workdir(
         out = estimator.predict(rgb, frame.calibration, labels=labels, camera_height=camera_height)
         model = evaluate_image(protocol, out.depth, gt)
         prior = evaluate_image(protocol, out.embodied_depth, gt) if has_prior else None
+        model_classes = score_per_class(protocol, [out.depth], [gt], [labels]).result()
+        prior_classes = (
+            score_per_class(protocol, [out.embodied_depth], [gt], [labels]).result()
+            if has_prior
+            else None
+        )
         model_avg.add(model)
         if has_prior:
             prior_avg.add(prior)
@@ -120,6 +146,8 @@ def evaluate_frames_workdir(
                 "ground_truth": frame.gt_kind,
                 "model": model,
                 "embodied_prior": prior,
+                "per_class": model_classes,
+                "embodied_prior_per_class": prior_classes,
             }
         )
         if log is not None:
@@ -130,6 +158,10 @@ def evaluate_frames_workdir(
     if not records:
         raise InputError(f"no KITTI frame under {str(kitti_root)!r} has LiDAR inside the crop")
     config = estimator.config
+    per_class, per_class_images = mean_over_frames([r["per_class"] for r in records])
+    prior_per_class = (
+        mean_over_frames([r["embodied_prior_per_class"] for r in records])[0] if has_prior else None
+    )
     return {
         "dataset": "kitti_frames",
         "kitti_root": str(kitti_root),
@@ -149,6 +181,9 @@ def evaluate_frames_workdir(
         "model": model_avg.result(),
         "embodied_prior": prior_avg.result() if has_prior else None,
         "uncertainty": protocol_sparsification(protocol, *uncertainty_inputs, with_curves=False),
+        "per_class": per_class,
+        "embodied_prior_per_class": prior_per_class,
+        "per_class_images": per_class_images,
         "frames": records,
         "skipped": skipped,
     }
