@@ -32,24 +32,13 @@ from ed_jax.embodied.plane_choice import KITTI_CAMERA_HEIGHT
 from ed_jax.errors import InputError
 from ed_jax.eval.crops import crop_mask
 from ed_jax.eval.metrics import MetricAverager
-from ed_jax.eval.per_class import EVAL_CLASS_NAMES, score_per_class
+from ed_jax.eval.per_class import PerClassAverager, score_per_class
 from ed_jax.eval.protocols import KITTI_GARG_FULL, evaluate_image
 from ed_jax.eval.sparsification import protocol_sparsification
 from ed_jax.predict import DepthEstimator, image_segmenter
 
 #: The protocol of this evaluation (Garg crop, full-resolution ground truth, 1e-3–80 m).
 FRAMES_PROTOCOL = KITTI_GARG_FULL
-
-
-def mean_over_frames(per_frame: list[dict]) -> tuple[dict, dict]:
-    """({class: mean abs_rel over the frames that hold it, or None}, {class: frames}) of
-    per-frame ``{class: abs_rel or None}`` dicts (the per-image protocol of ``per_class``)."""
-    means, counts = {}, {}
-    for name in EVAL_CLASS_NAMES:
-        values = [frame[name] for frame in per_frame if frame[name] is not None]
-        means[name] = sum(values) / len(values) if values else None
-        counts[name] = len(values)
-    return means, counts
 
 
 def frames_segmenter(kitti_root, *, labels_root=None, segmenter: str | None = None):
@@ -111,6 +100,7 @@ def evaluate_frames_workdir(
     estimator = DepthEstimator.from_checkpoint(workdir, log=log)
     protocol = FRAMES_PROTOCOL
     model_avg, prior_avg = MetricAverager(), MetricAverager()
+    model_class_avg, prior_class_avg = PerClassAverager(), PerClassAverager()
     # A model without ESD (Table 6 row 1) reads no embodied depth: it has no prior to beat.
     has_prior = estimator.config.model.use_esd
     records, skipped = [], []
@@ -135,8 +125,10 @@ def evaluate_frames_workdir(
             else None
         )
         model_avg.add(model)
+        model_class_avg.add_scores(model_classes)
         if has_prior:
             prior_avg.add(prior)
+            prior_class_avg.add_scores(prior_classes)
         for store, array in zip(uncertainty_inputs, (out.depth, out.std, gt), strict=True):
             store.append(array)
         records.append(
@@ -158,10 +150,6 @@ def evaluate_frames_workdir(
     if not records:
         raise InputError(f"no KITTI frame under {str(kitti_root)!r} has LiDAR inside the crop")
     config = estimator.config
-    per_class, per_class_images = mean_over_frames([r["per_class"] for r in records])
-    prior_per_class = (
-        mean_over_frames([r["embodied_prior_per_class"] for r in records])[0] if has_prior else None
-    )
     return {
         "dataset": "kitti_frames",
         "kitti_root": str(kitti_root),
@@ -181,9 +169,9 @@ def evaluate_frames_workdir(
         "model": model_avg.result(),
         "embodied_prior": prior_avg.result() if has_prior else None,
         "uncertainty": protocol_sparsification(protocol, *uncertainty_inputs, with_curves=False),
-        "per_class": per_class,
-        "embodied_prior_per_class": prior_per_class,
-        "per_class_images": per_class_images,
+        "per_class": model_class_avg.result(),
+        "embodied_prior_per_class": prior_class_avg.result() if has_prior else None,
+        "per_class_images": dict(model_class_avg.counts),
         "frames": records,
         "skipped": skipped,
     }

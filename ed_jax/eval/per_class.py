@@ -73,10 +73,18 @@ class PerClassAverager:
                 f"{gt.shape}, {valid.shape} and {np.shape(labels)}"
             )
         rel = np.abs(gt.astype(np.float64) - pred) / np.where(valid, gt, 1.0)
+        scores = {}
         for name, label_id in self.classes.items():
             mask = valid & (labels == label_id)
-            if mask.any():
-                self._sums[name] += float(np.mean(rel[mask]))
+            scores[name] = float(np.mean(rel[mask])) if mask.any() else None
+        self.add_scores(scores)
+
+    def add_scores(self, scores: dict[str, float | None]) -> None:
+        """Adds one image given as its per-class abs_rel ({class: value, None where the image
+        holds no pixel of it}), e.g. another averager's ``result()`` of that image alone."""
+        for name in self.classes:
+            if scores[name] is not None:
+                self._sums[name] += scores[name]
                 self.counts[name] += 1
 
     def result(self) -> dict[str, float | None]:
