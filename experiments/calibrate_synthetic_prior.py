@@ -48,7 +48,7 @@ from data_pipelines.synthetic.label_noise import (
     missed_object_rates,
     per_class_iou,
 )
-from data_pipelines.synthetic.prior_camera import PRIOR_CAMERAS
+from data_pipelines.synthetic.prior_camera import PRIOR_CAMERAS, prior_plane
 from data_pipelines.synthetic.scene import SceneConfig, split_seed
 from ed_jax.cli import positive_int, run
 from ed_jax.embodied.plane_choice import lidar_plane
@@ -262,6 +262,15 @@ def main(argv=None) -> dict:
                     fields["prior_labels"] = noisy_pairs[i][
                         1
                     ]  # the fitted model, not the constants
+                    if camera == "estimated":  # the plane reads the labels the prior reads
+                        fields["prior_plane_normal"], fields["prior_plane_offset"] = prior_plane(
+                            camera,
+                            example["plane_normal"],
+                            example["plane_offset"],
+                            image=example["image"],
+                            labels=fields["prior_labels"],
+                            K=example["K"],
+                        )
                 embodied.append(compute_embodied_depth({**example, **fields}, max_depth=MAX_DEPTH))
             prior[f"{camera}/{label_noise}"] = prior_scores(examples, embodied)
     out["prior_on_synthetic_test"] = prior

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from data_pipelines.synthetic.derived_fields import compute_embodied_depth, prior_inputs
-from data_pipelines.synthetic.examples import SyntheticSource, generate_arrays, generate_example
+from data_pipelines.synthetic.examples import (
+    DENSE_KEYS,
+    SyntheticSource,
+    generate_arrays,
+    generate_example,
+)
 from data_pipelines.synthetic.label_noise import (
     ESPNETV2_LABEL_NOISE,
     LabelNoiseModel,
@@ -18,9 +23,15 @@ from data_pipelines.synthetic.label_noise import (
     miss_regions,
     per_class_iou,
 )
-from data_pipelines.synthetic.prior_camera import KITTI_CAMERA_RANGES, NOISY_ERROR_STD, prior_plane
+from data_pipelines.synthetic.prior_camera import (
+    KITTI_CAMERA_RANGES,
+    NOISY_ERROR_STD,
+    PRIOR_CAMERAS,
+    prior_plane,
+)
 from data_pipelines.synthetic.scene import SceneConfig, split_config
 from data_pipelines.synthetic.source import synthetic_cache_path
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.errors import InputError
 from ed_jax.experiment.config import DataConfig
 from ed_jax.geometry import plane_from_height_pitch_roll, plane_to_height_pitch_roll
@@ -92,6 +103,46 @@ def test_noisy_prior_errors_have_the_calibrated_spread():
         # mean within std / 32 of 0; the bounds are ~5 sigma.
         assert abs(errors[:, column].std() / std - 1) < 0.12, key
         assert abs(errors[:, column].mean()) < 5 * std / math.sqrt(draws), key
+
+
+def test_estimated_prior_is_the_plane_estimated_from_the_image_and_the_prior_labels():
+    # At the model's resolution: the estimator needs line segments a few pixels long.
+    config = SceneConfig(image_size=(96, 320))
+    arrays = generate_arrays(8, split="val", config=config, embodied=True, prior_camera="estimated")
+    nominal = generate_arrays(8, split="val", config=config, embodied=True)
+    for key in ("image", "depth", "labels", "prior_labels", "plane_normal"):
+        np.testing.assert_array_equal(arrays[key], nominal[key])
+    corrected, errors = 0, []
+    for i in range(8):
+        estimate = estimate_plane(
+            arrays["prior_labels"][i],
+            arrays["K"][i],
+            nominal["prior_plane_normal"][i],
+            float(nominal["prior_plane_offset"][i]),
+            image=arrays["image"][i],
+        )
+        np.testing.assert_allclose(arrays["prior_plane_normal"][i], estimate.normal, atol=1e-7)
+        # The image fixes no scale: the height stays nominal.
+        assert arrays["prior_plane_offset"][i] == np.float32(1.65)
+        # The embodied depth was computed with that plane (and the prior labels).
+        example = {key: arrays[key][i] for key in DENSE_KEYS}
+        np.testing.assert_array_equal(arrays["embodied_depth"][i], compute_embodied_depth(example))
+        if not estimate.fallback:
+            corrected += 1
+            true_pitch = float(plane_to_height_pitch_roll(arrays["plane_normal"][i], 1.0)[1])
+            pitch = float(plane_to_height_pitch_roll(arrays["prior_plane_normal"][i], 1.0)[1])
+            errors.append((abs(pitch - true_pitch), abs(true_pitch)))
+    # Most examples are corrected, and the corrected pitch is closer to the truth than the
+    # level camera's (on these 8 examples: all 8 corrected, median errors 0.18° against 0.88°).
+    assert corrected >= 5
+    errors = np.degrees(np.array(errors))
+    assert np.median(errors[:, 0]) < 0.5 * np.median(errors[:, 1])
+
+
+def test_estimated_prior_needs_the_image():
+    normal, offset = plane_from_height_pitch_roll(1.7)
+    with pytest.raises(InputError, match="estimated.*image"):
+        prior_plane("estimated", normal, offset, labels=np.zeros((4, 4), np.uint8), K=np.eye(3))
 
 
 def test_noisy_prior_is_deterministic_per_example():
@@ -183,10 +234,10 @@ def test_settings_are_validated_and_reach_the_cache_key():
     assert DataConfig().prior_camera == "nominal" and DataConfig().label_noise == "espnetv2"
     paths = {
         synthetic_cache_path("test", 8, image_size=(32, 96), prior_camera=c, label_noise=n)
-        for c in ("nominal", "noisy", "true")
+        for c in PRIOR_CAMERAS
         for n in ("espnetv2", "none")
     }
-    assert len(paths) == 6
+    assert len(paths) == 2 * len(PRIOR_CAMERAS) == 8
 
 
 def test_shifted_split_keeps_cameras_outside_the_training_ranges():

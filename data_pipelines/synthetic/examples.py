@@ -141,7 +141,8 @@ def prior_fields(
     plane it assumes (the `prior_*` fields of `generate_example`).
 
     Args:
-      truth: the rendered example's `labels`, `plane_normal` and `plane_offset`.
+      truth: the rendered example's `labels`, `plane_normal` and `plane_offset` (and, for
+        the ``estimated`` prior camera, its `image` and `K`).
       split, seed, index: the example (its random streams).
       prior_camera, label_noise: as in `generate_example`.
       instances: the renderer's instance map, kept as `prior_instances` only when
@@ -153,19 +154,23 @@ def prior_fields(
     # Streams of their own (children of the example's seed), so the render does not depend on
     # the prior settings and the camera errors do not depend on the label noise.
     noise_seed, camera_seed = split_seed(split, seed, index).spawn(2)
-    normal, offset = prior_plane(
-        prior_camera,
-        truth["plane_normal"],
-        truth["plane_offset"],
-        np.random.default_rng(camera_seed),
-    )
-    out = {"prior_plane_normal": normal, "prior_plane_offset": offset}
+    out = {}
     if label_noise == "none":
         out["prior_labels"] = truth["labels"]
         if instances is not None:
             out["prior_instances"] = instances
     else:
         out["prior_labels"] = apply_label_noise(truth["labels"], np.random.default_rng(noise_seed))
+    # The estimated plane reads what the prior reads: the image and the segmenter's labels.
+    out["prior_plane_normal"], out["prior_plane_offset"] = prior_plane(
+        prior_camera,
+        truth["plane_normal"],
+        truth["plane_offset"],
+        np.random.default_rng(camera_seed),
+        image=truth.get("image"),
+        labels=out["prior_labels"],
+        K=truth.get("K"),
+    )
     return out
 
 

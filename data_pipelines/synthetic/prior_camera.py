@@ -1,4 +1,4 @@
-"""The camera the synthetic embodied prior assumes: nominal, noisy or true.
+"""The camera the synthetic embodied prior assumes: nominal, estimated, noisy or true.
 
 The renderer knows each frame's true camera plane; a camera-only system does not. The
 embodied depth and the text of a synthetic example are computed from a *prior camera*
@@ -6,6 +6,13 @@ embodied depth and the text of a synthetic example are computed from a *prior ca
 
 * ``nominal``: the paper's KITTI practice, one fixed mounting for every frame: height
   `NOMINAL_HEIGHT` (1.65 m) and a level camera (normal (0, 1, 0));
+* ``estimated``: the nominal plane corrected per example from what a camera-only system has,
+  the example's image and its segmenter's labels (``ed_jax.embodied.plane_estimation``'s image
+  path, whose settings were chosen on this benchmark's ``val`` split: the vanishing point of
+  the near road's line segments, which corrects the pitch; the roll and the height stay
+  nominal, and an unsure estimate falls back to the nominal plane). On real KITTI frames the
+  image path is worse than the nominal plane, so ``--plane estimated`` of the command-line
+  tools uses the labels-only path there (docs/results.md, "Plane estimation");
 * ``noisy``: the true plane with per-example height, pitch and roll errors drawn from zero-mean
   normals whose standard deviations (`NOISY_ERROR_STD`) are those of a plane fitted to LiDAR
   on one half of a real frame's road (near or far) against the other half;
@@ -40,6 +47,7 @@ import math
 
 import numpy as np
 
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.errors import InputError
 from ed_jax.experiment.config import PRIOR_CAMERAS  # the setting's values, defined once there
 from ed_jax.geometry.ground_plane import plane_from_height_pitch_roll, plane_to_height_pitch_roll
@@ -65,6 +73,10 @@ def prior_plane(
     plane_normal,
     plane_offset,
     rng: np.random.Generator | None = None,
+    *,
+    image: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+    K=None,
 ) -> tuple[np.ndarray, np.float32]:
     """The ground plane the embodied prior of one example uses.
 
@@ -74,6 +86,9 @@ def prior_plane(
       plane_offset: the true camera height, metres.
       rng: the example's generator; ``noisy`` draws its three errors from it (the other modes
         draw nothing).
+      image, labels, K: ``estimated`` only (the others ignore them): the example's uint8
+        [H, W, 3] RGB, the uint8 [H, W] labels the prior reads (the segmenter's, not the
+        truth) and its [3, 3] intrinsics in pixels.
 
     Returns:
       (normal float32 [3], offset float32 metres).
@@ -82,6 +97,21 @@ def prior_plane(
         raise InputError(f"prior_camera must be one of {PRIOR_CAMERAS}, got {mode!r}")
     if mode == "nominal":
         normal, offset = plane_from_height_pitch_roll(NOMINAL_HEIGHT, 0.0, 0.0)
+    elif mode == "estimated":
+        missing = [
+            name for name, v in (("image", image), ("labels", labels), ("K", K)) if v is None
+        ]
+        if missing:
+            raise InputError(f"prior_camera 'estimated' needs the example's {missing}, got None")
+        nominal_normal, nominal_offset = plane_from_height_pitch_roll(NOMINAL_HEIGHT, 0.0, 0.0)
+        estimate = estimate_plane(
+            np.asarray(labels),
+            np.asarray(K, np.float64),
+            np.asarray(nominal_normal, np.float64),
+            float(nominal_offset),
+            image=np.asarray(image),
+        )
+        normal, offset = estimate.normal, estimate.offset
     elif mode == "true":
         normal, offset = plane_normal, plane_offset
     else:

@@ -20,7 +20,7 @@ from ed_jax.train.train_state import OptimizerConfig
 
 #: The synthetic roads' prior settings, defined here once: ``data_pipelines.synthetic``'s
 #: ``prior_camera`` and ``label_noise`` import them (the library cannot import those).
-PRIOR_CAMERAS = ("nominal", "noisy", "true")
+PRIOR_CAMERAS = ("nominal", "estimated", "noisy", "true")
 LABEL_NOISE_MODES = ("espnetv2", "none")
 
 
@@ -52,6 +52,7 @@ class DataConfig:
         name of a custom ``KittiEigenConfig``).
       prior_camera: synthetic roads: the camera plane their embodied depth and text assume
         ("nominal": the paper's fixed KITTI mounting, 1.65 m and level, for every frame;
+        "estimated": the nominal plane corrected per example from its image and labels;
         "noisy": the true plane with errors calibrated on real KITTI frames; "true": the
         renderer's plane, an oracle; see ``data_pipelines.synthetic.prior_camera``).
       label_noise: synthetic roads: the labels their embodied depth and text read
