@@ -1,8 +1,10 @@
 """KITTI Eigen builder and validator on the real sample frames, laid out as a miniature
 manual-download folder (symlinks) with a miniature split file made here."""
 
+import math
 import pathlib
 
+import cv2
 import numpy as np
 import pytest
 import tensorflow_datasets as tfds
@@ -95,6 +97,58 @@ def test_builder_with_labels_captions_and_embodied_depth(manual_dir, tmp_path):
     assert "m away" in example["depth_text"]
 
 
+def test_builder_stores_the_plane_estimated_from_each_frames_labels(manual_dir, tmp_path):
+    from ed_jax.embodied.plane_estimation import estimate_plane
+    from ed_jax.geometry import (
+        plane_depth,
+        plane_from_height_pitch_roll,
+        read_kitti_raw_calibration,
+        translate_plane,
+    )
+
+    root, _ = manual_dir
+    calibration = read_kitti_raw_calibration(root / "raw" / DATE)
+    K = np.asarray(calibration.K, np.float64)
+    # Frame 1's label map becomes a straight road 3 m either side of the camera on the plane
+    # of a camera pitched 1.2° down (known geometry); the other frames keep ESPNetv2's labels.
+    pitch = math.radians(1.2)
+    true_normal, true_offset = translate_plane(
+        *plane_from_height_pitch_roll(1.65, pitch), calibration.cam2_offset
+    )
+    true_normal = np.asarray(true_normal, np.float64)
+    depth, valid = plane_depth(K.astype(np.float32), true_normal, float(true_offset), 375, 1242, 60)
+    v, u = np.mgrid[0:375, 0:1242]
+    points = (
+        np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T * np.asarray(depth)[..., None]
+    )
+    road = np.asarray(valid) & (np.abs(points[..., 0]) < 3.0)
+    labels = np.where(road, 7, 8).astype(np.uint8)
+    label_file = root / "labels" / DATE / D23 / "image_02" / "data" / "0000000001.png"
+    label_file.unlink()  # a link to the shared file
+    cv2.imwrite(str(label_file), labels)
+
+    source = _build(manual_dir, tmp_path, with_labels=True, with_derived=True, plane="estimated")
+    examples = [normalize_example(source[i]) for i in range(4)]
+    nominal = translate_plane(*plane_from_height_pitch_roll(1.65), calibration.cam2_offset)
+    for example in examples:
+        estimate = estimate_plane(example["labels"], example["K"], *nominal)
+        np.testing.assert_allclose(example["plane_normal"], estimate.normal, atol=1e-6)
+        assert example["plane_offset"] == pytest.approx(estimate.offset, abs=1e-6)
+        assert bool(example["plane_estimated"]) == (not estimate.fallback)
+    known = examples[1]
+    assert known["plane_estimated"]
+    assert float(known["plane_normal"] @ true_normal) > math.cos(math.radians(0.1))
+    # Its embodied road depth is that plane's (stored as uint16 / 256 m).
+    near = (labels == 7) & (np.asarray(depth) < 40)
+    np.testing.assert_allclose(
+        known["embodied_depth"][near], np.asarray(depth)[near], rtol=0.01, atol=1 / 256
+    )
+    # ESPNetv2's labels of the real frames give no confident estimate: the nominal plane.
+    for example in (examples[0], examples[2], examples[3]):
+        assert not example["plane_estimated"]
+        np.testing.assert_allclose(example["plane_normal"], np.asarray(nominal[0]), atol=1e-6)
+
+
 def test_validator_reports_a_deliberately_removed_file(manual_dir, capsys):
     root, split_file = manual_dir
     report = validate(root, {"mini": str(split_file)})
@@ -138,6 +192,16 @@ def test_bad_config_raises_value_error(tmp_path):
         tfds.builder(
             "kitti_eigen",
             config=KittiEigenConfig(name="bad2", with_derived=True),
+            data_dir=tmp_path,
+        )
+    with pytest.raises(ValueError, match="plane must be one of .* got 'lidar'"):
+        tfds.builder(
+            "kitti_eigen", config=KittiEigenConfig(name="bad3", plane="lidar"), data_dir=tmp_path
+        )
+    with pytest.raises(ValueError, match="plane='estimated' needs with_labels"):
+        tfds.builder(
+            "kitti_eigen",
+            config=KittiEigenConfig(name="bad4", plane="estimated"),
             data_dir=tmp_path,
         )
 

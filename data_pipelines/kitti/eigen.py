@@ -10,8 +10,9 @@ The manual folder is described in `MANUAL_DOWNLOAD_INSTRUCTIONS` (and checked by
 `python -m data_pipelines.kitti.validate --root KITTI_ROOT`). Every example holds the image,
 the depth (annotated ground truth; where a frame has none, the projected raw scan, see
 `depth_source`), the camera K of image_02 from the per-date calibration and a nominal ground
-plane (camera 1.65 m above a level road, moved into image_02's frame), and optionally label
-maps, captions, the embodied depth and the depth sentences.
+plane (camera 1.65 m above a level road, moved into image_02's frame; with ``plane="estimated"``
+that plane corrected per frame from the frame's labels, see `KittiEigenConfig`), and optionally
+label maps, captions, the embodied depth and the depth sentences.
 
 Depth maps are stored in KITTI's own encoding (uint16 PNG, metres × 256, 0 = invalid);
 `data_pipelines.input_pipeline.normalize_example` turns them into float32 metres.
@@ -33,6 +34,7 @@ from data_pipelines.kitti.layout import (
     packaged_split_file,
     read_split_file,
 )
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.embodied.segmenter import make_segmenter, read_label_png
 from ed_jax.errors import InputError
 from ed_jax.geometry import (
@@ -65,6 +67,8 @@ as the manual_dir: tfds.download.DownloadConfig(manual_dir="<root>").
 """
 
 NOMINAL_CAMERA_HEIGHT = 1.65
+#: Ground planes the builder can store per frame (`KittiEigenConfig.plane`).
+BUILDER_PLANES = ("nominal", "estimated")
 
 
 @dataclasses.dataclass
@@ -76,6 +80,12 @@ class KittiEigenConfig(tfds.core.BuilderConfig):
       depth_source: "auto" (annotated, else the raw scan PNG, else the projected .bin),
         or one of "annotated", "velodyne_raw", "velodyne_projected".
       camera_height: metres of the nominal ground plane (level road, camera-0 frame).
+      plane: the ground plane stored with each frame, which its embodied depth and depth
+        sentences use (here and when a model's inputs are built from the stored plane):
+        "nominal" (the paper's fixed mounting) or "estimated" (the nominal plane corrected from
+        the frame's labels, as ``experiments.embodied_eval --plane estimated`` does, falling
+        back to the nominal one when unsure; needs ``with_labels``; adds the feature
+        ``plane_estimated``, False where it fell back).
       with_labels: store label maps (from <root>/labels, else computed by `segmenter`).
       segmenter: for frames without a label file: "espnetv2" (the bundled model, default),
         "onnx:PATH" of a Cityscapes ONNX model, or None (a missing label file is an error).
@@ -88,6 +98,7 @@ class KittiEigenConfig(tfds.core.BuilderConfig):
     split_files: dict | None = None
     depth_source: str = "auto"
     camera_height: float = NOMINAL_CAMERA_HEIGHT
+    plane: str = "nominal"
     with_labels: bool = False
     segmenter: str | None = "espnetv2"
     captions: str | None = None
@@ -132,6 +143,10 @@ class KittiEigen(tfds.core.GeneratorBasedBuilder):
             )
         if (config.with_derived or config.captions == "captioner") and not config.with_labels:
             raise InputError("with_derived and captions='captioner' need with_labels=True")
+        if config.plane not in BUILDER_PLANES:
+            raise InputError(f"plane must be one of {BUILDER_PLANES}, got {config.plane!r}")
+        if config.plane == "estimated" and not config.with_labels:
+            raise InputError("plane='estimated' needs with_labels=True (it reads the labels)")
 
     def _info(self) -> tfds.core.DatasetInfo:
         config = self.builder_config
@@ -148,6 +163,8 @@ class KittiEigen(tfds.core.GeneratorBasedBuilder):
             "plane_normal": tfds.features.Tensor(shape=(3,), dtype=np.float32),
             "plane_offset": tfds.features.Scalar(dtype=np.float32),
         }
+        if config.plane == "estimated":
+            features["plane_estimated"] = tfds.features.Scalar(dtype=np.bool_)
         if config.with_labels:
             features["labels"] = tfds.features.Image(
                 shape=(None, None, 1), dtype=np.uint8, encoding_format="png"
@@ -251,8 +268,6 @@ class KittiFrameReader:
             "depth_source": kind,
             "focal": np.float32(entry.focal),
             "K": K,
-            "plane_normal": normal,
-            "plane_offset": np.float32(offset),
         }
         labels = None
         if self.config.with_labels:
@@ -262,6 +277,12 @@ class KittiFrameReader:
                     f"labels of {entry.image} have shape {labels.shape}, image {(height, width)}"
                 )
             out["labels"] = encode_png(labels)
+        if self.config.plane == "estimated":
+            estimate = estimate_plane(labels, K, normal, offset)
+            normal, offset = estimate.normal.astype(np.float32), estimate.offset
+            out["plane_estimated"] = not estimate.fallback
+        out["plane_normal"] = normal
+        out["plane_offset"] = np.float32(offset)
         if self.config.with_derived or self.config.captions == "captioner":
             # The same computation as every model input (ed_jax.model_inputs).
             text = embodied_depth_and_text(
