@@ -12,7 +12,7 @@ DDAD (a DGP root holding ``ddad.json`` or one ``scene_dataset*.json``)::
     python -m experiments.embodied_eval --dataset ddad --ddad-root DIR \\
         [--labels-root DIR | --segmenter espnetv2|onnx:PATH|files:DIR] [--split val] \\
         [--cameras CAMERA_01 CAMERA_05 CAMERA_06 CAMERA_09] [--scenes NAME ...] \\
-        [--masks DIR] [--plane extrinsics|lidar] --out results.json [--figures DIR]
+        [--masks DIR] [--plane extrinsics|lidar|estimated] --out results.json [--figures DIR]
 
 KITTI (``data_pipelines.kitti.embodied_eval``): discovers every frame under ``--kitti-root``
 in the KITTI raw and object layouts (see ``data_pipelines.kitti.frames``), segments it
@@ -26,9 +26,11 @@ nominal plane where not confident; each frame's ``plane`` then holds ``pitch_deg
 DDAD (``data_pipelines.ddad.embodied_eval``, also run by ``experiments.ddad_embodied``):
 every camera image of the split; the plane of each camera comes from its extrinsics
 (``extrinsics``: DDAD's vehicle frame has the road at z = 0, so this is DDAD's counterpart
-of KITTI's ``nominal``, which does not exist there and is refused) or from the LiDAR
-(``lidar``); the ground truth is the projected LiDAR (self-occlusion masked with
-``--masks``), 0 < gt <= 200 m by default; frames are grouped by camera.
+of KITTI's ``nominal``, which does not exist there and is refused), from the LiDAR
+(``lidar``) or from the extrinsics corrected by the road labels (``estimated``, as for
+KITTI, each frame's ``plane`` holding the estimate); the ground truth is the projected
+LiDAR (self-occlusion masked with ``--masks``), 0 < gt <= 200 m by default; frames are
+grouped by camera.
 
 Both write per-frame and pooled numbers (every pixel weighs the same) as JSON with one
 shape (``frames``, ``pooled``, ``pooled_by_group``, ``skipped``, ``config``) and print
@@ -93,8 +95,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument(
         "--plane",
         choices=sorted(set(DATASET_PLANES["kitti"]) | set(DATASET_PLANES["ddad"])),
-        help="kitti: nominal (default), calib, lidar or estimated; ddad: extrinsics (default) "
-        "or lidar",
+        help="kitti: nominal (default), calib, lidar or estimated; ddad: extrinsics (default), "
+        "lidar or estimated",
     )
     parser.add_argument("--out", required=True, type=pathlib.Path)
     parser.add_argument("--figures", type=pathlib.Path)

@@ -149,6 +149,55 @@ def test_lidar_plane_without_road_points_keeps_the_extrinsics(evaluated):
         evaluate_frames(frames[:1], _NoRoadSegmenter(), plane="nominal")
 
 
+class _StraightRoadSegmenter:
+    """A straight road 3 m either side of the camera on the frame's extrinsics plane tilted
+    by ``pitch_deg`` about the camera's x axis (known geometry); sidewalk elsewhere."""
+
+    def __init__(self, frame, pitch_deg):
+        angle = np.radians(pitch_deg)
+        tilt = np.array(
+            [[1, 0, 0], [0, np.cos(angle), -np.sin(angle)], [0, np.sin(angle), np.cos(angle)]]
+        )
+        self.normal = tilt @ np.asarray(frame.plane_normal, np.float64)
+        self.frame = frame
+
+    def segment(self, image, *, image_path=None):
+        frame, normal = self.frame, self.normal
+        height, width = image.shape[:2]
+        K = np.asarray(frame.K, np.float64)
+        depth, valid = plane_depth(
+            K.astype(np.float32), normal, float(frame.plane_offset), height, width, 60.0
+        )
+        v, u = np.mgrid[0:height, 0:width]
+        points = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+        points = points * np.asarray(depth)[..., None]
+        forward = np.array([0.0, 0.0, 1.0]) - normal[2] * normal  # straight ahead, in the plane
+        lateral = np.cross(normal, forward / np.linalg.norm(forward))
+        road = np.asarray(valid) & (np.abs(points @ lateral) < 3.0)
+        return np.where(road, 7, 8).astype(np.uint8)
+
+
+def test_estimated_plane_corrects_the_extrinsics_or_keeps_them(evaluated):
+    frames, segmenter, extrinsics = evaluated
+    # ESPNetv2's labels of these frames: no confident estimate, so the extrinsics plane.
+    result = evaluate_frames(frames, segmenter, plane="estimated")
+    for frame, reference in zip(result["frames"], extrinsics["frames"], strict=True):
+        plane = frame["plane"]
+        assert plane["source"] == "extrinsics (estimate not confident)"
+        assert plane["fallback"] is True and plane["reason"]
+        assert plane["height"] == reference["plane"]["height"]
+        assert frame["stages"] == reference["stages"]
+    # A road on a plane 1° steeper than the extrinsics': the estimate finds that plane.
+    known = _StraightRoadSegmenter(frames[0], 1.0)
+    result = evaluate_frames(frames[:1], known, plane="estimated")
+    plane = result["frames"][0]["plane"]
+    assert plane["source"] == "estimated" and plane["fallback"] is False
+    reference = evaluate_frames(frames[:1], known)["frames"][0]["plane"]
+    assert plane["pitch_deg"] - reference["pitch_deg"] == pytest.approx(1.0, abs=0.1)
+    assert plane["roll_deg"] == pytest.approx(reference["roll_deg"], abs=0.1)
+    assert plane["height_m"] == pytest.approx(frames[0].plane_offset, abs=1e-4)
+
+
 def test_embodied_eval_ddad_reads_label_files(evaluated, tmp_path):
     """--labels-root: PNGs at each image's path relative to the folder of the scene folders."""
     frames, _, _ = evaluated

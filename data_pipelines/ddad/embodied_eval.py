@@ -3,7 +3,10 @@
 For every camera frame: the road plane from the extrinsics (DDAD's vehicle frame has the
 road at z = 0; DDAD's counterpart of KITTI's nominal plane) or, with ``plane="lidar"``, a
 RANSAC plane fitted to the ground-truth LiDAR points on road pixels
-(``ed_jax.embodied.lidar_plane``; an oracle diagnostic, not a camera-only method); labels
+(``ed_jax.embodied.lidar_plane``; an oracle diagnostic, not a camera-only method), or, with
+``plane="estimated"``, the extrinsics plane corrected from the frame's road labels
+(``ed_jax.embodied.plane_estimation``, as KITTI's ``--plane estimated``; the extrinsics plane
+where the estimate is not confident, each frame's ``plane`` record saying which); labels
 from the segmenter (ESPNetv2 at 1024×640 for an ONNX spec); the five stages at full
 resolution, scored by :func:`ed_jax.embodied.evaluation.evaluate_prepared` (the code of the
 KITTI tables) over 0 < gt <= 200 m by default, grouped by camera.
@@ -21,11 +24,12 @@ from data_pipelines.ddad.frames import DdadFrame, iter_ddad_frames
 from ed_jax.embodied.evaluation import PreparedFrame, evaluate_prepared
 from ed_jax.embodied.label_sets import LabelGroups, label_mask
 from ed_jax.embodied.plane_choice import lidar_plane
+from ed_jax.embodied.plane_estimation import estimate_plane
 from ed_jax.embodied.segmenter import Segmenter
 from ed_jax.errors import InputError
 
 #: Plane choices on DDAD; the first is the default. DDAD has no nominal mounting.
-DDAD_PLANES = ("extrinsics", "lidar")
+DDAD_PLANES = ("extrinsics", "lidar", "estimated")
 
 
 def lidar_road_plane(
@@ -96,7 +100,10 @@ def prepare_ddad_frames(
     """Yields each frame's image, labels, ground truth and plane, grouped by camera.
 
     The extra JSON fields of each frame are ``camera_height`` (metres above the vehicle
-    frame's z = 0) and ``road_label_fraction`` (of the image's pixels).
+    frame's z = 0), ``road_label_fraction`` (of the image's pixels) and, for
+    ``plane="estimated"``, ``plane_estimate`` (``PlaneEstimate.description()``: pitch, roll and
+    height of the plane used, and whether it fell back to the extrinsics plane), which
+    :func:`evaluate_frames` merges into the frame's ``plane`` record.
     """
     for frame in frames:
         gt = frame.ground_truth()
@@ -111,6 +118,17 @@ def prepare_ddad_frames(
                 source = "extrinsics (lidar fit failed)"
             else:
                 (normal, offset), source = fitted, "lidar"
+        extra = {
+            "camera_height": float(frame.camera_to_vehicle[2, 3]),
+            "road_label_fraction": float(np.mean(label_mask(labels, groups.road))),
+        }
+        if plane == "estimated":
+            estimate = estimate_plane(labels, frame.K, normal, float(offset), groups=groups)
+            if estimate.fallback:  # the extrinsics plane as it is, not a renormalised copy
+                source = "extrinsics (estimate not confident)"
+            else:
+                normal, offset, source = estimate.normal, estimate.offset, "estimated"
+            extra["plane_estimate"] = estimate.description()
         yield PreparedFrame(
             frame_id=frame.key,
             group=frame.camera,
@@ -121,10 +139,7 @@ def prepare_ddad_frames(
             normal=np.asarray(normal, np.float32),
             offset=np.float32(offset),
             plane_source=source,
-            extra={
-                "camera_height": float(frame.camera_to_vehicle[2, 3]),
-                "road_label_fraction": float(np.mean(label_mask(labels, groups.road))),
-            },
+            extra=extra,
         )
 
 
@@ -144,8 +159,9 @@ def evaluate_frames(
     Args:
         frames: DDAD frames (``iter_ddad_frames`` / :func:`load_frames`).
         segmenter: any ``ed_jax.embodied.Segmenter`` (full-resolution label ids).
-        plane: one of :data:`DDAD_PLANES`: "extrinsics" or "lidar" (RANSAC on the road's
-            LiDAR points; falls back to the extrinsics when too few).
+        plane: one of :data:`DDAD_PLANES`: "extrinsics", "lidar" (RANSAC on the road's
+            LiDAR points; falls back to the extrinsics when too few) or "estimated" (the
+            extrinsics plane corrected from the road labels, or kept when unsure).
         max_depth: stage cap and ground-truth range (0, max_depth], metres.
         fill: scene-stage hole filling.
         seed: RANSAC seed of ``plane="lidar"``.
@@ -166,4 +182,6 @@ def evaluate_frames(
     result = evaluate_prepared(
         prepared, max_depth=max_depth, fill=fill, groups=groups, figures=figures, log=log
     )
+    for record in result["frames"]:  # the estimate's own fields join its plane record
+        record["plane"].update(record.pop("plane_estimate", {}))
     return {"plane": plane, **result}
