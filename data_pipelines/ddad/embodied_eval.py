@@ -100,10 +100,10 @@ def prepare_ddad_frames(
     """Yields each frame's image, labels, ground truth and plane, grouped by camera.
 
     The extra JSON fields of each frame are ``camera_height`` (metres above the vehicle
-    frame's z = 0), ``road_label_fraction`` (of the image's pixels) and, for
-    ``plane="estimated"``, ``plane_estimate`` (``PlaneEstimate.description()``: pitch, roll and
-    height of the plane used, and whether it fell back to the extrinsics plane), which
-    :func:`evaluate_frames` merges into the frame's ``plane`` record.
+    frame's z = 0) and ``road_label_fraction`` (of the image's pixels); for
+    ``plane="estimated"`` the frame's ``plane`` record also holds the estimate's fields
+    (``PlaneEstimate.description()``: pitch, roll and height of the plane used, and whether it
+    fell back to the extrinsics plane).
     """
     for frame in frames:
         gt = frame.ground_truth()
@@ -118,17 +118,14 @@ def prepare_ddad_frames(
                 source = "extrinsics (lidar fit failed)"
             else:
                 (normal, offset), source = fitted, "lidar"
-        extra = {
-            "camera_height": float(frame.camera_to_vehicle[2, 3]),
-            "road_label_fraction": float(np.mean(label_mask(labels, groups.road))),
-        }
+        description = None
         if plane == "estimated":
             estimate = estimate_plane(labels, frame.K, normal, float(offset), groups=groups)
             if estimate.fallback:  # the extrinsics plane as it is, not a renormalised copy
                 source = "extrinsics (estimate not confident)"
             else:
                 normal, offset, source = estimate.normal, estimate.offset, "estimated"
-            extra["plane_estimate"] = estimate.description()
+            description = estimate.description()
         yield PreparedFrame(
             frame_id=frame.key,
             group=frame.camera,
@@ -139,7 +136,11 @@ def prepare_ddad_frames(
             normal=np.asarray(normal, np.float32),
             offset=np.float32(offset),
             plane_source=source,
-            extra=extra,
+            extra={
+                "camera_height": float(frame.camera_to_vehicle[2, 3]),
+                "road_label_fraction": float(np.mean(label_mask(labels, groups.road))),
+            },
+            plane_estimate=description,
         )
 
 
@@ -182,6 +183,4 @@ def evaluate_frames(
     result = evaluate_prepared(
         prepared, max_depth=max_depth, fill=fill, groups=groups, figures=figures, log=log
     )
-    for record in result["frames"]:  # the estimate's own fields join its plane record
-        record["plane"].update(record.pop("plane_estimate", {}))
     return {"plane": plane, **result}

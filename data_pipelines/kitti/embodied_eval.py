@@ -170,9 +170,6 @@ def prepare_kitti_frames(
             skipped.append({"id": frame.frame_id, "reason": "no Tr_cam_to_road in calibration"})
             continue
         normal, offset, source, estimate = choice
-        extra = {"ground_truth": frame.gt_kind}
-        if estimate is not None:
-            extra["plane_estimate"] = estimate
         yield PreparedFrame(
             frame_id=frame.frame_id,
             group=frame.group,
@@ -183,7 +180,8 @@ def prepare_kitti_frames(
             normal=normal,
             offset=offset,
             plane_source=source,
-            extra=extra,
+            extra={"ground_truth": frame.gt_kind},
+            plane_estimate=estimate,
         )
 
 
@@ -242,6 +240,4 @@ def evaluate_kitti_frames(
     evaluation = evaluate_prepared(
         prepared, max_depth=max_depth, fill=fill, groups=groups, figures=figures, log=log
     )
-    for record in evaluation["frames"]:  # the estimate's own fields join its plane record
-        record["plane"].update(record.pop("plane_estimate", {}))
     return {**evaluation, "skipped": skipped}

@@ -95,23 +95,24 @@ def prior_plane(
     """
     if mode not in PRIOR_CAMERAS:
         raise InputError(f"prior_camera must be one of {PRIOR_CAMERAS}, got {mode!r}")
-    if mode == "nominal":
+    if mode in ("nominal", "estimated"):
         normal, offset = plane_from_height_pitch_roll(NOMINAL_HEIGHT, 0.0, 0.0)
-    elif mode == "estimated":
-        missing = [
-            name for name, v in (("image", image), ("labels", labels), ("K", K)) if v is None
-        ]
-        if missing:
-            raise InputError(f"prior_camera 'estimated' needs the example's {missing}, got None")
-        nominal_normal, nominal_offset = plane_from_height_pitch_roll(NOMINAL_HEIGHT, 0.0, 0.0)
-        estimate = estimate_plane(
-            np.asarray(labels),
-            np.asarray(K, np.float64),
-            np.asarray(nominal_normal, np.float64),
-            float(nominal_offset),
-            image=np.asarray(image),
-        )
-        normal, offset = estimate.normal, estimate.offset
+        if mode == "estimated":  # the nominal plane, corrected
+            missing = [
+                name for name, v in (("image", image), ("labels", labels), ("K", K)) if v is None
+            ]
+            if missing:
+                raise InputError(
+                    f"prior_camera 'estimated' needs the example's {missing}, got None"
+                )
+            estimate = estimate_plane(
+                np.asarray(labels),
+                np.asarray(K, np.float64),
+                np.asarray(normal, np.float64),
+                float(offset),
+                image=np.asarray(image),
+            )
+            normal, offset = estimate.normal, estimate.offset
     elif mode == "true":
         normal, offset = plane_normal, plane_offset
     else:

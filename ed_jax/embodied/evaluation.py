@@ -51,6 +51,8 @@ class PreparedFrame:
         offset: camera height above the road plane, metres.
         plane_source: where the plane came from (e.g. "nominal", "extrinsics", "lidar").
         extra: further JSON fields of the frame's record (e.g. the ground-truth kind).
+        plane_estimate: for an estimated plane, the estimate's own fields
+            (``PlaneEstimate.description()``), which join the record's ``plane``.
     """
 
     frame_id: str
@@ -63,6 +65,7 @@ class PreparedFrame:
     offset: float
     plane_source: str
     extra: dict = dataclasses.field(default_factory=dict)
+    plane_estimate: dict | None = None
 
 
 def save_frame_figures(
@@ -148,6 +151,7 @@ def evaluate_prepared(
                 "plane": {
                     **plane_description(frame.normal, frame.offset),
                     "source": frame.plane_source,
+                    **(frame.plane_estimate or {}),
                 },
                 "stages": {s: sums[s].summary() for s in STAGES},
             }
