@@ -1,7 +1,7 @@
 """Preset ``small``: the CPU demo on the built-in synthetic roads.
 
 96×320 synthetic roads (400 training and 64 evaluation examples per split), the ``small``
-model, the frozen ``tiny`` text encoder, 600 steps of batch 4 at learning rate 1e-3 → 5e-5:
+model, the frozen ``tiny`` text encoder, 1000 steps of batch 4 at learning rate 1e-3 → 5e-5:
 the budget in which the full model and the image-only baseline (paper Table 6 rows 5 and 1)
 both train in under ten minutes on 2 CPU cores.
 
@@ -41,11 +41,11 @@ def get_config() -> ExperimentConfig:
         # Batch 4 × 300 steps scored better than batch 8 × 150 in less time (docs/results.md).
         batch_size=4,
         # The step budget is what fits the 10-minute demo on 2 cores (rows 1 and 5 trained
-        # side by side, see experiments.demo). Row 5 on val (seed 0, data version 4): abs_rel
-        # 0.2670 at 300 steps, 0.2212 at 600, 0.2186 at 800 (with the embodied prior at the
-        # output, since dropped); the demo took 265 s at 300 steps (huge pages), 423 s at 600
-        # and 495 s at 800 (without) on an idle machine (docs/results.md).
-        total_steps=600,
+        # side by side, see experiments.demo). Row 5 on val (data version 4, seeds 0-2):
+        # abs_rel 0.1968 ± 0.0030 at 600 steps, 0.1856 ± 0.0018 at 1000, lower on every
+        # seed; rows 1 and 5 side by side took 363 s and 396 s at 1000 steps once the
+        # faster steps of issue 20 landed (docs/results.md, thirteenth session).
+        total_steps=1000,
         # WorDepth's training-script default (alter_prob), and better than 0.5 in a short run
         # (docs/results.md).
         p_text=0.1,
