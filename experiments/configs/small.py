@@ -12,9 +12,9 @@ Run::
     python -m experiments.ablation --config small --workdir runs/demo      # Table 6 rows 1-5
     python -m experiments.sweep --config small --sweep learning_rate --workdir runs/sweep_lr
 
-Expected result: the demo table in README.md (seed 0, ``make demo``): ``test`` abs_rel 0.1993
-for the full model (row 5), 0.1970 for the image-only baseline (row 1) and 0.2971 for the
-embodied prior alone; ``test_shifted`` 0.4853, 0.3910 and 0.7740. Training is deterministic on
+Expected result: the demo table in README.md (seed 0, ``make demo``): ``test`` abs_rel 0.1809
+for the full model (row 5), 0.1916 for the image-only baseline (row 1) and 0.2971 for the
+embodied prior alone; ``test_shifted`` 0.4661, 0.3901 and 0.7740. Training is deterministic on
 one machine; another CPU can round differently. How the budget, rate and p_text were chosen,
 and what the other settings scored: docs/results.md.
 """
