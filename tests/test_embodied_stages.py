@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ed_jax.embodied import LabelGroups, embodied_depth_stages
+from ed_jax.embodied import LabelGroups, embodied_depth_stages, fill_pyramid
 from ed_jax.embodied.ground_extension import extend_ground, segments_from
 
 ROAD, SIDEWALK, BUILDING, POLE, SIGN, SKY, CAR, UNLABELED = 7, 8, 11, 17, 20, 23, 26, 0
@@ -133,6 +133,23 @@ def test_scene_has_no_holes_and_sky_has_the_configured_value(fill):
     slack = 0.02
     assert plane[44, 0] * (1 - slack) <= hole.min() and hole.max() <= plane[39, 0] * (1 + slack)
     assert np.all(scene[labels != SKY] <= 80.0)
+
+
+def test_fast_scene_is_the_pyramid_fill_of_the_extended_ground_capped_with_sky():
+    """The pipeline fuses the fill's last level with the scene stage; the result must be
+    bit for bit the public fill_pyramid of the extended ground, capped, with sky set."""
+    normal, offset, _, labels = scene_with_objects()
+    labels[40:44, 0:6] = UNLABELED
+    labels[0:3, 30:34] = BUILDING  # above the horizon: no contact, filled from afar
+    for max_depth in (80.0, 12.0):  # 12 m caps part of the road and of the fill
+        stages = embodied_depth_stages(
+            K, normal, offset, labels, max_depth=max_depth, sky_depth=99.0
+        )
+        extended = stages.extended_ground
+        filled = fill_pyramid(extended, extended <= 0)
+        expected = np.where(labels == SKY, np.float32(99.0), np.minimum(filled, max_depth))
+        expected = np.where(expected > 0, expected, np.float32(99.0))
+        np.testing.assert_array_equal(stages.scene, expected)
 
 
 def test_default_sky_is_the_max_depth_and_no_stage_has_nan():

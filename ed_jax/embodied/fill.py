@@ -92,6 +92,15 @@ def _push(value, weight, coarse_value, coarse_weight):
     _normalise(coarse_value, coarse_weight)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def is_hole(depth, holes, r, c):
+    """Whether level-0 pixel (r, c) is to be filled: ``holes[r, c]``, or, with ``holes`` None,
+    ``depth[r, c]`` not > 0 (no mask is built: the embodied pipeline's 0 = no depth)."""
+    if holes is None:
+        return not depth[r, c] > 0
+    return holes[r, c]
+
+
 @numba.njit(cache=True, nogil=True)
 def _push_level0(depth, holes, coarse_value, coarse_weight):
     """``_push`` of level 0, whose weight is 1 off the holes and 0 in them (no weight array
@@ -102,14 +111,14 @@ def _push_level0(depth, holes, coarse_value, coarse_weight):
     for r in range(rows):
         i = r // 2
         for c in range(cols):
-            if not holes[r, c]:
+            if not is_hole(depth, holes, r, c):
                 coarse_weight[i, c // 2] += np.float32(1)
                 coarse_value[i, c // 2] += depth[r, c]
     _normalise(coarse_value, coarse_weight)
 
 
 @numba.njit(cache=True, nogil=True)
-def _bilinear_taps(fine, coarse):
+def bilinear_taps(fine, coarse):
     """Lower/upper coarse index and weight of the upper one for each fine index.
 
     Coarse cell i covers fine pixels 2i and 2i+1, so its centre is at fine coordinate 2i + 0.5.
@@ -126,7 +135,7 @@ def _bilinear_taps(fine, coarse):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _bilinear(top, bottom, j0, j1, fx, wy):
+def bilinear(top, bottom, j0, j1, fx, wy):
     """Bilinear sample between two coarse rows at taps (j0, j1) with weights (fx, wy)."""
     a = top[j0] + (top[j1] - top[j0]) * fx
     b = bottom[j0] + (bottom[j1] - bottom[j0]) * fx
@@ -139,8 +148,8 @@ def _pull(coarse, value, weight, estimate):
     fraction (a quarter known counts as fully known), take the rest from the bilinearly
     upsampled coarser estimate."""
     rows, cols = value.shape
-    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
+    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
     for r in range(rows):
         top = coarse[i0[r]]
         bottom = coarse[i1[r]]
@@ -150,7 +159,7 @@ def _pull(coarse, value, weight, estimate):
             if trust >= 1:
                 estimate[r, c] = value[r, c]
                 continue
-            up = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            up = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
             estimate[r, c] = up + trust * (value[r, c] - up)
 
 
@@ -158,8 +167,8 @@ def _pull(coarse, value, weight, estimate):
 def _pull_level0(coarse, depth, holes, out):
     """Level 0: ``out`` = ``depth`` off the holes, the upsampled estimate in them."""
     rows, cols = depth.shape
-    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
+    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
     for r in range(rows):
         top = coarse[i0[r]]
         bottom = coarse[i1[r]]
@@ -168,7 +177,7 @@ def _pull_level0(coarse, depth, holes, out):
             if not holes[r, c]:
                 out[r, c] = depth[r, c]
                 continue
-            out[r, c] = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            out[r, c] = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
 
 
 # Pyramid buffers are reused per thread and image size: freshly allocated arrays cost a page
@@ -219,6 +228,23 @@ def fill_pyramid(
         return out
     depth = np.ascontiguousarray(depth)
     holes = np.ascontiguousarray(holes)
+    coarse = pyramid_estimate(depth, holes)
+    _pull_level0(coarse, depth, holes, out)
+    return out
+
+
+def pyramid_estimate(depth: np.ndarray, holes: np.ndarray | None) -> np.ndarray:
+    """Push-pull down to level 1: the estimate that level 0's holes are sampled from.
+
+    Args:
+        depth: C-contiguous float32 [H, W] metres, H * W > 1, finite (unchecked: the
+            callers' job).
+        holes: C-contiguous bool [H, W], or None for the pixels where ``depth`` is not > 0.
+
+    Returns:
+        float32 [ceil(H/2), ceil(W/2)] level-1 estimate, all 0 when no pixel is known. It is
+        a per-thread buffer, overwritten by the thread's next call.
+    """
     workspace = _pyramid_workspace(*depth.shape)
     # Push: halve until every cell of the coarsest level holds some known depth.
     _push_level0(depth, holes, workspace[0][0], workspace[0][1])
@@ -226,14 +252,13 @@ def fill_pyramid(
     while workspace[top][1].min() == 0 and top + 1 < len(workspace):
         _push(workspace[top][0], workspace[top][1], workspace[top + 1][0], workspace[top + 1][1])
         top += 1
-    # Pull: from the coarsest estimate back down to level 1, then fill level 0's holes.
+    # Pull: from the coarsest estimate back down to level 1.
     estimate = workspace[top][0]
     for level in range(top - 1, -1, -1):
         value, weight, level_estimate = workspace[level]
         _pull(estimate, value, weight, level_estimate)
         estimate = level_estimate
-    _pull_level0(estimate, depth, holes, out)
-    return out
+    return estimate
 
 
 def fill_holes(

@@ -24,7 +24,13 @@ import jax
 import numba
 import numpy as np
 
-from ed_jax.embodied.fill import FILL_METHODS, fill_pyramid, fill_telea
+from ed_jax.embodied.fill import (
+    FILL_METHODS,
+    bilinear,
+    bilinear_taps,
+    fill_holes,
+    pyramid_estimate,
+)
 from ed_jax.embodied.ground_extension import extend_frame, segments_from
 from ed_jax.embodied.label_sets import (
     GROUND_BIT,
@@ -141,23 +147,65 @@ def surface_depth(
     return cached
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scene_depth(filled, code, max_depth, sky_depth):
+    """Scene stage of one pixel: sky at ``sky_depth``; filled depths capped at ``max_depth``
+    (Telea can overshoot a little); a pixel left at 0 (nothing known to fill from, e.g. no
+    ground in view) gets ``sky_depth``, so the scene never has a hole."""
+    depth = min(filled, max_depth)
+    if code & SKY_BIT or not depth > 0:
+        depth = sky_depth
+    return depth
+
+
 @numba.njit(cache=True, nogil=True)
 def _compose_scene(filled, codes, max_depth, sky_depth, scene):
-    """Scene stage: sky at ``sky_depth``; filled depths capped at ``max_depth`` (Telea can
-    overshoot a little); a pixel left at 0 (nothing known to fill from, e.g. no ground in
-    view) gets ``sky_depth``, so the scene never has a hole."""
+    """Scene stage of a filled map (see ``_scene_depth``)."""
     rows, cols = filled.shape
     for r in range(rows):
         for c in range(cols):
-            depth = min(filled[r, c], max_depth)
-            if codes[r, c] & SKY_BIT or not depth > 0:
-                depth = sky_depth
-            scene[r, c] = depth
+            scene[r, c] = _scene_depth(filled[r, c], codes[r, c], max_depth, sky_depth)
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_and_compose_scene(coarse, extended, codes, max_depth, sky_depth, scene):
+    """The fast fill's last level and ``_compose_scene`` in one pass: each pixel of
+    ``extended`` without depth takes the bilinear sample of ``coarse`` (the level-1 estimate
+    of ``fill.pyramid_estimate``), exactly as ``fill_pyramid`` does, and goes straight into
+    the scene. Each pass over a KITTI frame moves ~4 MB, which on these machines costs about
+    as much as the arithmetic; sky pixels skip the sample, which the scene overwrites."""
+    rows, cols = extended.shape
+    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
+    for r in range(rows):
+        top = coarse[i0[r]]
+        bottom = coarse[i1[r]]
+        wy = fy[r]
+        for c in range(cols):
+            code = codes[r, c]
+            if code & SKY_BIT:
+                scene[r, c] = sky_depth
+                continue
+            depth = extended[r, c]
+            if not depth > 0:
+                depth = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            scene[r, c] = _scene_depth(depth, code, max_depth, sky_depth)
 
 
 @functools.lru_cache(maxsize=4)
 def _executor(workers: int) -> concurrent.futures.ThreadPoolExecutor:
     return concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="embodied")
+
+
+@functools.cache
+def _cores() -> int:
+    return os.cpu_count() or 1  # ~70 us a call on these VMs: a twentieth of the pipeline
+
+
+@functools.lru_cache(maxsize=16)
+def _codes_table(groups: LabelGroups) -> np.ndarray:
+    """``group_codes(groups)``, built once per label grouping (the kernels only read it)."""
+    return group_codes(groups)
 
 
 def _output_block(batch: int, height: int, width: int):
@@ -279,7 +327,7 @@ def embodied_depth_stages(
     K, normal, offset = _batch_camera(K, plane_normal, plane_offset, batch)
 
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
-    table = group_codes(groups)
+    table = _codes_table(groups)
     extended, scene, codes = _output_block(batch, height, width)
 
     def one_frame(b: int) -> None:
@@ -294,14 +342,16 @@ def embodied_depth_stages(
             vertical,
             extended[b],
         )
-        np.less_equal(extended[b], 0, out=holes)
-        if fill == "fast":
-            fill_pyramid(extended[b], holes, out=scene[b])
+        max_d, sky_d = np.float32(max_depth), np.float32(sky_depth)
+        if fill == "fast" and height * width > 1:  # a 1-pixel image has no pyramid
+            coarse = pyramid_estimate(extended[b], None)
+            _fill_and_compose_scene(coarse, extended[b], codes[b], max_d, sky_d, scene[b])
         else:
-            scene[b] = fill_telea(extended[b], holes, radius=fill_radius)
-        _compose_scene(scene[b], codes[b], np.float32(max_depth), np.float32(sky_depth), scene[b])
+            np.less_equal(extended[b], 0, out=holes)
+            filled = fill_holes(extended[b], holes, method=fill, radius=fill_radius)
+            _compose_scene(filled, codes[b], max_d, sky_d, scene[b])
 
-    workers = min(batch, os.cpu_count() or 1)
+    workers = min(batch, _cores()) if batch > 1 else 1
     if workers > 1:
         # Frames are independent and every kernel releases the GIL (numba nogil, cv2), so a
         # batch uses all cores; the pyramid buffers are per thread.

@@ -44,6 +44,10 @@ def check_positive(name: str, x) -> None:
             raise InputError(f"{name} must be > 0, got {value}")
 
 
+_LAST_ROW = np.array([0.0, 0.0, 1.0])
+_LAST_ROW_TOLERANCE = 1e-8 + 1e-5 * _LAST_ROW
+
+
 def check_intrinsics(K) -> None:
     """Checks a [..., 3, 3] intrinsic matrix: finite, positive focal lengths, last row [0 0 1]."""
     check_shape("K", K, (3, 3))
@@ -56,7 +60,9 @@ def check_intrinsics(K) -> None:
         raise InputError(f"focal length fx (K[0, 0]) must be > 0, got {fx.tolist()}")
     if np.any(fy <= 0):
         raise InputError(f"focal length fy (K[1, 1]) must be > 0, got {fy.tolist()}")
-    if not np.allclose(a[..., 2, :], [0.0, 0.0, 1.0]):
+    # np.allclose's tolerances, without its ~40 us of overhead (the embodied pipeline checks
+    # K every frame).
+    if not np.all(np.abs(a[..., 2, :] - _LAST_ROW) <= _LAST_ROW_TOLERANCE):
         raise InputError(f"K's last row must be [0, 0, 1], got {a[..., 2, :].tolist()}")
 
 
