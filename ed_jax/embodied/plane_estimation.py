@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 
 import cv2
 import numba
@@ -89,9 +90,11 @@ def _find_root(parent, i):
 
 
 @numba.njit(cache=True, nogil=True)
-def _largest_region_rows(labels, table):
+def _largest_region_rows(labels, table, runs_scratch):
     """Per row: first and last column and pixel count of the largest 8-connected region of
     pixels with ``table[label]`` (first = -1 where the row has none of it).
+    ``runs_scratch``: int32 [4, >= H * (W // 2 + 1)], room for every run (its contents are
+    overwritten).
 
     One pass over the runs of each row with a union-find over runs (8-connected: runs of
     adjacent rows join when their column ranges overlap or touch diagonally); of regions of
@@ -100,11 +103,8 @@ def _largest_region_rows(labels, table):
     ``cv2.connectedComponentsWithStats`` and a label image.
     """
     height, width = labels.shape
-    capacity = height * (width // 2 + 1)
-    row_of = np.empty(capacity, np.int32)
-    start = np.empty(capacity, np.int32)
-    stop = np.empty(capacity, np.int32)  # inclusive
-    parent = np.empty(capacity, np.int32)
+    row_of, start, parent = runs_scratch[0], runs_scratch[1], runs_scratch[2]
+    stop = runs_scratch[3]  # inclusive
     runs = 0
     previous_first = 0
     for r in range(height):
@@ -153,6 +153,20 @@ def _largest_region_rows(labels, table):
     return first, last, count
 
 
+# The run arrays are reused per thread and image size: allocated fresh, the worst case's
+# 3.7 MB (375x1242) cost more in page faults than the region pass itself (0.5 -> 0.3 ms).
+_SCRATCH = threading.local()
+
+
+def _runs_scratch(height: int, width: int) -> np.ndarray:
+    """int32 [4, H * (W // 2 + 1)]: room for the most runs a [H, W] map can have."""
+    capacity = height * (width // 2 + 1)
+    scratch = getattr(_SCRATCH, "runs", None)
+    if scratch is None or scratch.shape[1] < capacity:
+        scratch = _SCRATCH.runs = np.empty((4, capacity), np.int32)
+    return scratch
+
+
 def road_edge_pixels(road: np.ndarray, *, min_width: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Left and right edge pixels of the largest connected road region, one per row.
 
@@ -176,12 +190,27 @@ def region_edge_pixels(
     """:func:`road_edge_pixels` of the pixels whose uint8 label ``l`` has ``table[l]`` (no
     mask is made: the label map is read through the table)."""
     width = labels.shape[1]
-    first, last, count = _largest_region_rows(np.ascontiguousarray(labels), table)
+    first, last, count = _largest_region_rows(
+        np.ascontiguousarray(labels), table, _runs_scratch(*labels.shape)
+    )
     rows = np.nonzero(count >= min_width)[0]
     first, last = first[rows], last[rows]
     left = np.stack([rows, first], -1)[first > 0].astype(np.float64)
     right = np.stack([rows, last], -1)[last < width - 1].astype(np.float64)
     return left, right
+
+
+@numba.njit(cache=True, nogil=True)
+def _inlier_counts(v, u, a, b, threshold):
+    """Per candidate line u = a[i]·v + b[i]: how many pixels (v, u) lie within ``threshold``
+    along u (a loop instead of NumPy's [N, I] temporaries: a quarter of the estimator's
+    time went into them)."""
+    counts = np.zeros(len(a), np.int64)
+    for i in range(len(a)):
+        for k in range(len(v)):
+            if abs(u[k] - (a[i] * v[k] + b[i])) < threshold:
+                counts[i] += 1
+    return counts
 
 
 def fit_edge_line(
@@ -204,7 +233,7 @@ def fit_edge_line(
         return None
     a = (u[pairs[:, 1]] - u[pairs[:, 0]]) / dv  # [I]
     b = u[pairs[:, 0]] - a * v[pairs[:, 0]]
-    counts = (np.abs(u[:, None] - (a[None] * v[:, None] + b[None])) < threshold).sum(0)
+    counts = _inlier_counts(v, u, a, b, threshold)
     best = int(np.argmax(counts))
     inliers = np.abs(u - (a[best] * v + b[best])) < threshold
     if np.ptp(v[inliers]) == 0:
