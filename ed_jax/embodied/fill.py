@@ -21,6 +21,7 @@ import cv2
 import numba
 import numpy as np
 
+from ed_jax.embodied.label_sets import SKY_BIT
 from ed_jax.errors import InputError
 
 FILL_METHODS = ("fast", "telea")
@@ -93,7 +94,7 @@ def _push(value, weight, coarse_value, coarse_weight):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def is_hole(depth, holes, r, c):
+def _is_hole(depth, holes, r, c):
     """Whether level-0 pixel (r, c) is to be filled: ``holes[r, c]``, or, with ``holes`` None,
     ``depth[r, c]`` not > 0 (no mask is built: the embodied pipeline's 0 = no depth)."""
     if holes is None:
@@ -111,14 +112,14 @@ def _push_level0(depth, holes, coarse_value, coarse_weight):
     for r in range(rows):
         i = r // 2
         for c in range(cols):
-            if not is_hole(depth, holes, r, c):
+            if not _is_hole(depth, holes, r, c):
                 coarse_weight[i, c // 2] += np.float32(1)
                 coarse_value[i, c // 2] += depth[r, c]
     _normalise(coarse_value, coarse_weight)
 
 
 @numba.njit(cache=True, nogil=True)
-def bilinear_taps(fine, coarse):
+def _bilinear_taps(fine, coarse):
     """Lower/upper coarse index and weight of the upper one for each fine index.
 
     Coarse cell i covers fine pixels 2i and 2i+1, so its centre is at fine coordinate 2i + 0.5.
@@ -135,7 +136,7 @@ def bilinear_taps(fine, coarse):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def bilinear(top, bottom, j0, j1, fx, wy):
+def _bilinear(top, bottom, j0, j1, fx, wy):
     """Bilinear sample between two coarse rows at taps (j0, j1) with weights (fx, wy)."""
     a = top[j0] + (top[j1] - top[j0]) * fx
     b = bottom[j0] + (bottom[j1] - bottom[j0]) * fx
@@ -148,8 +149,8 @@ def _pull(coarse, value, weight, estimate):
     fraction (a quarter known counts as fully known), take the rest from the bilinearly
     upsampled coarser estimate."""
     rows, cols = value.shape
-    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
+    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
     for r in range(rows):
         top = coarse[i0[r]]
         bottom = coarse[i1[r]]
@@ -159,7 +160,7 @@ def _pull(coarse, value, weight, estimate):
             if trust >= 1:
                 estimate[r, c] = value[r, c]
                 continue
-            up = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            up = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
             estimate[r, c] = up + trust * (value[r, c] - up)
 
 
@@ -167,8 +168,8 @@ def _pull(coarse, value, weight, estimate):
 def _pull_level0(coarse, depth, holes, out):
     """Level 0: ``out`` = ``depth`` off the holes, the upsampled estimate in them."""
     rows, cols = depth.shape
-    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
+    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
     for r in range(rows):
         top = coarse[i0[r]]
         bottom = coarse[i1[r]]
@@ -177,7 +178,58 @@ def _pull_level0(coarse, depth, holes, out):
             if not holes[r, c]:
                 out[r, c] = depth[r, c]
                 continue
-            out[r, c] = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            out[r, c] = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+
+
+# The scene stage (stages.py) is the fill plus the sky and the depth cap. Its per-pixel rule
+# sits here, beside the fill's last level that it is fused with, because numba's on-disk
+# cache only notices edits to the file that holds a compiled function: a kernel in stages.py
+# inlining this file's `_bilinear` would keep running the old one after an edit here.
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def scene_depth(filled, code, max_depth, sky_depth):
+    """Scene stage of one pixel: sky at ``sky_depth``; filled depths capped at ``max_depth``
+    (Telea can overshoot a little); a pixel left at 0 (nothing known to fill from, e.g. no
+    ground in view) gets ``sky_depth``, so the scene never has a hole."""
+    depth = min(filled, max_depth)
+    if code & SKY_BIT or not depth > 0:
+        depth = sky_depth
+    return depth
+
+
+@numba.njit(cache=True, nogil=True)
+def compose_scene(filled, codes, max_depth, sky_depth, scene):
+    """Scene stage of a filled map (see ``scene_depth``)."""
+    rows, cols = filled.shape
+    for r in range(rows):
+        for c in range(cols):
+            scene[r, c] = scene_depth(filled[r, c], codes[r, c], max_depth, sky_depth)
+
+
+@numba.njit(cache=True, nogil=True)
+def fill_and_compose_scene(coarse, extended, codes, max_depth, sky_depth, scene):
+    """The fast fill's last level and ``compose_scene`` in one pass: each pixel of
+    ``extended`` without depth takes the bilinear sample of ``coarse`` (the level-1 estimate
+    of ``pyramid_estimate``), exactly as ``fill_pyramid`` does, and goes straight into
+    the scene. Each pass over a KITTI frame moves ~4 MB, which on these machines costs about
+    as much as the arithmetic; sky pixels skip the sample, which the scene overwrites."""
+    rows, cols = extended.shape
+    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
+    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
+    for r in range(rows):
+        top = coarse[i0[r]]
+        bottom = coarse[i1[r]]
+        wy = fy[r]
+        for c in range(cols):
+            code = codes[r, c]
+            if code & SKY_BIT:
+                scene[r, c] = sky_depth
+                continue
+            depth = extended[r, c]
+            if not depth > 0:
+                depth = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            scene[r, c] = scene_depth(depth, code, max_depth, sky_depth)
 
 
 # Pyramid buffers are reused per thread and image size: freshly allocated arrays cost a page

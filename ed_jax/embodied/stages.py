@@ -21,13 +21,12 @@ import os
 import threading
 
 import jax
-import numba
 import numpy as np
 
 from ed_jax.embodied.fill import (
     FILL_METHODS,
-    bilinear,
-    bilinear_taps,
+    compose_scene,
+    fill_and_compose_scene,
     fill_holes,
     pyramid_estimate,
 )
@@ -145,51 +144,6 @@ def surface_depth(
     else:
         _SURFACE_CACHE.move_to_end(key)
     return cached
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _scene_depth(filled, code, max_depth, sky_depth):
-    """Scene stage of one pixel: sky at ``sky_depth``; filled depths capped at ``max_depth``
-    (Telea can overshoot a little); a pixel left at 0 (nothing known to fill from, e.g. no
-    ground in view) gets ``sky_depth``, so the scene never has a hole."""
-    depth = min(filled, max_depth)
-    if code & SKY_BIT or not depth > 0:
-        depth = sky_depth
-    return depth
-
-
-@numba.njit(cache=True, nogil=True)
-def _compose_scene(filled, codes, max_depth, sky_depth, scene):
-    """Scene stage of a filled map (see ``_scene_depth``)."""
-    rows, cols = filled.shape
-    for r in range(rows):
-        for c in range(cols):
-            scene[r, c] = _scene_depth(filled[r, c], codes[r, c], max_depth, sky_depth)
-
-
-@numba.njit(cache=True, nogil=True)
-def _fill_and_compose_scene(coarse, extended, codes, max_depth, sky_depth, scene):
-    """The fast fill's last level and ``_compose_scene`` in one pass: each pixel of
-    ``extended`` without depth takes the bilinear sample of ``coarse`` (the level-1 estimate
-    of ``fill.pyramid_estimate``), exactly as ``fill_pyramid`` does, and goes straight into
-    the scene. Each pass over a KITTI frame moves ~4 MB, which on these machines costs about
-    as much as the arithmetic; sky pixels skip the sample, which the scene overwrites."""
-    rows, cols = extended.shape
-    i0, i1, fy = bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = bilinear_taps(cols, coarse.shape[1])
-    for r in range(rows):
-        top = coarse[i0[r]]
-        bottom = coarse[i1[r]]
-        wy = fy[r]
-        for c in range(cols):
-            code = codes[r, c]
-            if code & SKY_BIT:
-                scene[r, c] = sky_depth
-                continue
-            depth = extended[r, c]
-            if not depth > 0:
-                depth = bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
-            scene[r, c] = _scene_depth(depth, code, max_depth, sky_depth)
 
 
 @functools.lru_cache(maxsize=4)
@@ -345,11 +299,11 @@ def embodied_depth_stages(
         max_d, sky_d = np.float32(max_depth), np.float32(sky_depth)
         if fill == "fast" and height * width > 1:  # a 1-pixel image has no pyramid
             coarse = pyramid_estimate(extended[b], None)
-            _fill_and_compose_scene(coarse, extended[b], codes[b], max_d, sky_d, scene[b])
+            fill_and_compose_scene(coarse, extended[b], codes[b], max_d, sky_d, scene[b])
         else:
             np.less_equal(extended[b], 0, out=holes)
             filled = fill_holes(extended[b], holes, method=fill, radius=fill_radius)
-            _compose_scene(filled, codes[b], max_d, sky_d, scene[b])
+            compose_scene(filled, codes[b], max_d, sky_d, scene[b])
 
     workers = min(batch, _cores()) if batch > 1 else 1
     if workers > 1:

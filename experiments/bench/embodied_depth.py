@@ -30,7 +30,7 @@ from data_pipelines.kitti.frames import discover_frames, load_ground_truth, read
 from ed_jax import cli
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
-from ed_jax.embodied.fill import fill_holes
+from ed_jax.embodied.fill import compose_scene, fill_holes
 from ed_jax.embodied.ground_extension import extend_frame, split_row
 from ed_jax.embodied.label_sets import group_codes
 from ed_jax.embodied.plane_choice import nominal_plane
@@ -131,9 +131,7 @@ def stage_times(K, normal, offset, labels, runs):
             lambda m=method: fill_holes(extended, holes, method=m), runs=runs
         )
         times[f"scene_{method}"] = times[f"fill_{method}"] + median_ms(
-            lambda f=filled: stage_module._compose_scene(
-                f, codes, np.float32(80), np.float32(80), scene
-            ),
+            lambda f=filled: compose_scene(f, codes, np.float32(80), np.float32(80), scene),
             runs=runs,
         )
     return times
