@@ -30,7 +30,12 @@ from data_pipelines.kitti.frames import discover_frames, load_ground_truth, read
 from ed_jax import cli
 from ed_jax.embodied import stages as stage_module
 from ed_jax.embodied.accuracy import error_sums
-from ed_jax.embodied.fill import compose_scene, fill_holes
+from ed_jax.embodied.fill import (
+    compose_scene,
+    fill_and_compose_scene,
+    fill_holes,
+    pyramid_estimate,
+)
 from ed_jax.embodied.ground_extension import extend_frame, split_row
 from ed_jax.embodied.label_sets import group_codes
 from ed_jax.embodied.plane_choice import nominal_plane
@@ -125,15 +130,23 @@ def stage_times(K, normal, offset, labels, runs):
         "split_by_labels": median_ms(split, runs=runs),
     }
     times["extended_ground"] = median_ms(extend, runs=runs) - times["split_by_labels"]
+    far = np.float32(80)
     for method in ("fast", "telea"):
-        filled = fill_holes(extended, holes, method=method)
         times[f"fill_{method}"] = median_ms(
             lambda m=method: fill_holes(extended, holes, method=m), runs=runs
         )
-        times[f"scene_{method}"] = times[f"fill_{method}"] + median_ms(
-            lambda f=filled: compose_scene(f, codes, np.float32(80), np.float32(80), scene),
-            runs=runs,
-        )
+    # The scene stage as the pipeline runs it: Telea then the sky and cap; the fast fill's
+    # last level fused with them (no holes mask).
+    filled = fill_holes(extended, holes, method="telea")
+    times["scene_telea"] = times["fill_telea"] + median_ms(
+        lambda: compose_scene(filled, codes, far, far, scene), runs=runs
+    )
+    times["scene_fast"] = median_ms(
+        lambda: fill_and_compose_scene(
+            pyramid_estimate(extended, None), extended, codes, far, far, scene
+        ),
+        runs=runs,
+    )
     return times
 
 
