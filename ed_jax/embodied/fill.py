@@ -135,12 +135,23 @@ def _bilinear_taps(fine, coarse):
     return low, high, frac
 
 
+@numba.njit(cache=True, nogil=True)
+def _upsampling_taps(fine_shape, coarse_shape):
+    """Row and column taps (``_bilinear_taps``) of upsampling a coarse level to ``fine_shape``."""
+    return (
+        _bilinear_taps(fine_shape[0], coarse_shape[0]),
+        _bilinear_taps(fine_shape[1], coarse_shape[1]),
+    )
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
-def _bilinear(top, bottom, j0, j1, fx, wy):
-    """Bilinear sample between two coarse rows at taps (j0, j1) with weights (fx, wy)."""
-    a = top[j0] + (top[j1] - top[j0]) * fx
-    b = bottom[j0] + (bottom[j1] - bottom[j0]) * fx
-    return a + (b - a) * wy
+def _upsampled(coarse, taps, r, c):
+    """The bilinear sample of ``coarse`` at fine pixel (r, c); ``taps``: ``_upsampling_taps``."""
+    (i0, i1, fy), (j0, j1, fx) = taps
+    top, bottom, left, right, wx = i0[r], i1[r], j0[c], j1[c], fx[c]
+    upper = coarse[top, left] + (coarse[top, right] - coarse[top, left]) * wx
+    lower = coarse[bottom, left] + (coarse[bottom, right] - coarse[bottom, left]) * wx
+    return upper + (lower - upper) * fy[r]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -148,43 +159,30 @@ def _pull(coarse, value, weight, estimate):
     """One level down into ``estimate``: keep ``value`` in proportion to the level's known
     fraction (a quarter known counts as fully known), take the rest from the bilinearly
     upsampled coarser estimate."""
-    rows, cols = value.shape
-    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
-    for r in range(rows):
-        top = coarse[i0[r]]
-        bottom = coarse[i1[r]]
-        wy = fy[r]
-        for c in range(cols):
+    taps = _upsampling_taps(value.shape, coarse.shape)
+    for r in range(value.shape[0]):
+        for c in range(value.shape[1]):
             trust = min(weight[r, c] * 4, np.float32(1))
             if trust >= 1:
                 estimate[r, c] = value[r, c]
                 continue
-            up = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+            up = _upsampled(coarse, taps, r, c)
             estimate[r, c] = up + trust * (value[r, c] - up)
 
 
 @numba.njit(cache=True, nogil=True)
 def _pull_level0(coarse, depth, holes, out):
     """Level 0: ``out`` = ``depth`` off the holes, the upsampled estimate in them."""
-    rows, cols = depth.shape
-    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
-    for r in range(rows):
-        top = coarse[i0[r]]
-        bottom = coarse[i1[r]]
-        wy = fy[r]
-        for c in range(cols):
-            if not holes[r, c]:
-                out[r, c] = depth[r, c]
-                continue
-            out[r, c] = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+    taps = _upsampling_taps(depth.shape, coarse.shape)
+    for r in range(depth.shape[0]):
+        for c in range(depth.shape[1]):
+            out[r, c] = _upsampled(coarse, taps, r, c) if holes[r, c] else depth[r, c]
 
 
 # The scene stage (stages.py) is the fill plus the sky and the depth cap. Its per-pixel rule
 # sits here, beside the fill's last level that it is fused with, because numba's on-disk
 # cache only notices edits to the file that holds a compiled function: a kernel in stages.py
-# inlining this file's `_bilinear` would keep running the old one after an edit here.
+# inlining this file's `_upsampled` would keep running the old one after an edit here.
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -214,21 +212,16 @@ def fill_and_compose_scene(coarse, extended, codes, max_depth, sky_depth, scene)
     of ``pyramid_estimate``), exactly as ``fill_pyramid`` does, and goes straight into
     the scene. Each pass over a KITTI frame moves ~4 MB, which on these machines costs about
     as much as the arithmetic; sky pixels skip the sample, which the scene overwrites."""
-    rows, cols = extended.shape
-    i0, i1, fy = _bilinear_taps(rows, coarse.shape[0])
-    j0, j1, fx = _bilinear_taps(cols, coarse.shape[1])
-    for r in range(rows):
-        top = coarse[i0[r]]
-        bottom = coarse[i1[r]]
-        wy = fy[r]
-        for c in range(cols):
+    taps = _upsampling_taps(extended.shape, coarse.shape)
+    for r in range(extended.shape[0]):
+        for c in range(extended.shape[1]):
             code = codes[r, c]
             if code & SKY_BIT:
                 scene[r, c] = sky_depth
                 continue
             depth = extended[r, c]
             if not depth > 0:
-                depth = _bilinear(top, bottom, j0[c], j1[c], fx[c], wy)
+                depth = _upsampled(coarse, taps, r, c)
             scene[r, c] = scene_depth(depth, code, max_depth, sky_depth)
 
 
