@@ -198,7 +198,9 @@ def scene_depth(filled, code, max_depth, sky_depth):
 
 @numba.njit(cache=True, nogil=True)
 def compose_scene(filled, codes, max_depth, sky_depth, scene):
-    """Scene stage of a filled map (see ``scene_depth``)."""
+    """Scene stage of a filled map (see ``scene_depth``): ``filled`` float32 [H, W] metres,
+    ``codes`` uint8 [H, W] label-group bits (``label_sets``), into ``scene`` float32 [H, W]
+    (which may be ``filled`` itself)."""
     rows, cols = filled.shape
     for r in range(rows):
         for c in range(cols):
@@ -211,7 +213,10 @@ def fill_and_compose_scene(coarse, extended, codes, max_depth, sky_depth, scene)
     ``extended`` without depth takes the bilinear sample of ``coarse`` (the level-1 estimate
     of ``pyramid_estimate``), exactly as ``fill_pyramid`` does, and goes straight into
     the scene. Each pass over a KITTI frame moves ~4 MB, which on these machines costs about
-    as much as the arithmetic; sky pixels skip the sample, which the scene overwrites."""
+    as much as the arithmetic; sky pixels skip the sample, which the scene overwrites.
+
+    ``coarse``: float32 [ceil(H/2), ceil(W/2)]; ``extended``: float32 [H, W] metres, 0 = no
+    depth; ``codes``: uint8 [H, W]; ``scene``: float32 [H, W], written."""
     taps = _upsampling_taps(extended.shape, coarse.shape)
     for r in range(extended.shape[0]):
         for c in range(extended.shape[1]):
