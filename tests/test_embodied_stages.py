@@ -141,7 +141,7 @@ def test_fast_scene_is_the_pyramid_fill_of_the_extended_ground_capped_with_sky()
     normal, offset, _, labels = scene_with_objects()
     labels[40:44, 0:6] = UNLABELED
     labels[0:3, 30:34] = BUILDING  # above the horizon: no contact, filled from afar
-    for max_depth in (80.0, 12.0):  # 12 m caps part of the road and of the fill
+    for max_depth in (80.0, 12.0):  # at 12 m the far road has no plane depth and is filled
         stages = embodied_depth_stages(
             K, normal, offset, labels, max_depth=max_depth, sky_depth=99.0
         )

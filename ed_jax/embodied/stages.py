@@ -283,6 +283,7 @@ def embodied_depth_stages(
     surface = surface_depth(K, normal, offset, height, width, max_depth=max_depth)
     table = _codes_table(groups)
     extended, scene, codes = _output_block(batch, height, width)
+    max_d, sky_d = np.float32(max_depth), np.float32(sky_depth)
 
     def one_frame(b: int) -> None:
         vertical, holes = _scratch(height, width)
@@ -296,7 +297,6 @@ def embodied_depth_stages(
             vertical,
             extended[b],
         )
-        max_d, sky_d = np.float32(max_depth), np.float32(sky_depth)
         if fill == "fast" and height * width > 1:  # a 1-pixel image has no pyramid
             coarse = pyramid_estimate(extended[b], None)
             fill_and_compose_scene(coarse, extended[b], codes[b], max_d, sky_d, scene[b])
